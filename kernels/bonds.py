@@ -1,0 +1,275 @@
+"""Capsule-spring bond kernels: axial forces, failure masks, measurements.
+
+A bond joins two nodes (the paper's cylinder, a capsule of radius thickness/2).
+It carries an axial force only (no moments, no friction), Eq. (1) of the paper:
+
+    F = k_n (d - d_eq) n        (tension-only by default: zero for d <= d_eq)
+
+and fails for good once the tensile force exceeds F_max (Eq. 2).
+
+``update_failure`` modes: 0 = measure only (no failure update, nothing but
+``node_force`` written), 1 = update, writing the ``_out`` arrays from the
+``_in`` arrays, 2 = update in place (``_in`` and ``_out`` are the same arrays,
+so unchanged entries are not rewritten).
+
+Failure mask convention: ``bond_broken_step[b] = -1`` while bond ``b`` is
+intact, and the solver step index at which it broke afterwards. A broken bond
+contributes exactly zero force, for ever.
+
+Units: positions [m], lengths [m], stiffness [N/m], forces [N], energy [J].
+"""
+
+import warp as wp
+
+# Bond law identifiers (must match mulchwarp.bondlaw).
+LAW_ELASTIC = wp.constant(0)
+LAW_ELASTOPLASTIC = wp.constant(1)
+LAW_VISCOELASTIC = wp.constant(2)
+
+
+@wp.func
+def bond_carries_load(stretch: wp.float64, compression: wp.int32) -> wp.bool:
+    """True when a bond with this stretch [m] transmits force."""
+    return stretch > wp.float64(0.0) or compression != 0
+
+
+@wp.func
+def scatter_bond_force(
+    node_force: wp.array(dtype=wp.vec3d),
+    i: wp.int32,
+    j: wp.int32,
+    delta: wp.vec3d,
+    length: wp.float64,
+    force_N: wp.float64,
+):
+    """Add the axial force of magnitude ``force_N`` (tension > 0) to nodes i and j."""
+    fv = delta * (force_N / length)
+    wp.atomic_add(node_force, i, fv)
+    wp.atomic_sub(node_force, j, fv)
+
+
+@wp.func
+def carry_failure(
+    b: wp.int32,
+    update_failure: wp.int32,
+    bond_broken_step_in: wp.array(dtype=wp.int32),
+    bond_failure_force_in: wp.array(dtype=wp.float64),
+    bond_broken_step_out: wp.array(dtype=wp.int32),
+    bond_failure_force_out: wp.array(dtype=wp.float64),
+) -> wp.int32:
+    """Copy the failure record of bond b from in to out (mode 1); return its broken step."""
+    broken = bond_broken_step_in[b]
+    if update_failure == 1:
+        bond_broken_step_out[b] = broken
+        bond_failure_force_out[b] = bond_failure_force_in[b]
+    return broken
+
+
+@wp.kernel
+def bond_forces_elastic(
+    # model
+    bond_nodes: wp.array(dtype=wp.vec2i),
+    bond_rest_length: wp.array(dtype=wp.float64),
+    bond_stiffness: wp.array(dtype=wp.float64),
+    bond_break_force: wp.array(dtype=wp.float64),
+    compression: wp.int32,
+    update_failure: wp.int32,
+    # state in
+    node_pos: wp.array(dtype=wp.vec3d),
+    sim_step: wp.array(dtype=wp.int32),
+    bond_broken_step_in: wp.array(dtype=wp.int32),
+    bond_failure_force_in: wp.array(dtype=wp.float64),
+    # out
+    bond_broken_step_out: wp.array(dtype=wp.int32),
+    bond_failure_force_out: wp.array(dtype=wp.float64),
+    node_force: wp.array(dtype=wp.vec3d),
+):
+    """Linear-elastic brittle bond (the paper's law), launched over bonds."""
+    b = wp.tid()
+    broken = carry_failure(
+        b, update_failure, bond_broken_step_in, bond_failure_force_in, bond_broken_step_out, bond_failure_force_out
+    )
+    if broken >= 0:
+        return
+    ij = bond_nodes[b]
+    delta = node_pos[ij[1]] - node_pos[ij[0]]
+    length = wp.length(delta)
+    stretch = length - bond_rest_length[b]
+    if not bond_carries_load(stretch, compression) or length <= wp.float64(0.0):
+        return
+    force_N = bond_stiffness[b] * stretch
+    if force_N > bond_break_force[b]:
+        if update_failure != 0:
+            bond_broken_step_out[b] = sim_step[0]
+            bond_failure_force_out[b] = force_N
+            return
+    scatter_bond_force(node_force, ij[0], ij[1], delta, length, force_N)
+
+
+@wp.kernel
+def bond_forces_elastoplastic(
+    # model
+    bond_nodes: wp.array(dtype=wp.vec2i),
+    bond_stiffness: wp.array(dtype=wp.float64),
+    bond_break_force: wp.array(dtype=wp.float64),
+    bond_yield_force: wp.array(dtype=wp.float64),
+    bond_hardening_stiffness: wp.array(dtype=wp.float64),
+    bond_initial_length: wp.array(dtype=wp.float64),
+    bond_break_strain: wp.array(dtype=wp.float64),
+    compression: wp.int32,
+    update_failure: wp.int32,
+    # state in
+    node_pos: wp.array(dtype=wp.vec3d),
+    sim_step: wp.array(dtype=wp.int32),
+    bond_broken_step_in: wp.array(dtype=wp.int32),
+    bond_failure_force_in: wp.array(dtype=wp.float64),
+    bond_rest_length_in: wp.array(dtype=wp.float64),
+    # out
+    bond_broken_step_out: wp.array(dtype=wp.int32),
+    bond_failure_force_out: wp.array(dtype=wp.float64),
+    bond_rest_length_out: wp.array(dtype=wp.float64),
+    node_force: wp.array(dtype=wp.vec3d),
+):
+    """Elastic-plastic bond with linear hardening, launched over bonds.
+
+    Elastic with stiffness k about the current (plastic) rest length; once the
+    force exceeds the current yield force the rest length grows so that the
+    force follows the hardening line F = F_y + H (d - L0 - F_y/k) (H < k).
+    Unloading is elastic from the plastic rest length. The bond fails when its
+    force exceeds F_max or its total strain (d - L0)/L0 exceeds the break strain.
+    """
+    b = wp.tid()
+    broken = carry_failure(
+        b, update_failure, bond_broken_step_in, bond_failure_force_in, bond_broken_step_out, bond_failure_force_out
+    )
+    rest = bond_rest_length_in[b]
+    if update_failure == 1:
+        bond_rest_length_out[b] = rest
+    if broken >= 0:
+        return
+    ij = bond_nodes[b]
+    delta = node_pos[ij[1]] - node_pos[ij[0]]
+    length = wp.length(delta)
+    k = bond_stiffness[b]
+    length0 = bond_initial_length[b]
+    stretch = length - rest
+    if not bond_carries_load(stretch, compression) or length <= wp.float64(0.0):
+        return
+    force_N = k * stretch
+    if force_N > wp.float64(0.0):
+        # Force on the hardening line at this length (the yield surface).
+        hard = bond_hardening_stiffness[b]
+        f_y = bond_yield_force[b]
+        f_surface = f_y + hard * (length - length0 - f_y / k)
+        if force_N > f_surface and f_surface >= f_y:
+            force_N = f_surface
+            rest = length - force_N / k
+            if update_failure != 0:
+                bond_rest_length_out[b] = rest
+    total_strain = (length - length0) / length0
+    if force_N > bond_break_force[b] or total_strain > bond_break_strain[b]:
+        if update_failure != 0:
+            bond_broken_step_out[b] = sim_step[0]
+            bond_failure_force_out[b] = force_N
+            return
+    scatter_bond_force(node_force, ij[0], ij[1], delta, length, force_N)
+
+
+@wp.kernel
+def bond_forces_viscoelastic(
+    # model
+    bond_nodes: wp.array(dtype=wp.vec2i),
+    bond_rest_length: wp.array(dtype=wp.float64),
+    bond_stiffness: wp.array(dtype=wp.float64),
+    bond_break_force: wp.array(dtype=wp.float64),
+    bond_damping: wp.array(dtype=wp.float64),
+    bond_maxwell_stiffness: wp.array(dtype=wp.float64),
+    bond_maxwell_time: wp.array(dtype=wp.float64),
+    compression: wp.int32,
+    update_failure: wp.int32,
+    dt: wp.float64,
+    # state in
+    node_pos: wp.array(dtype=wp.vec3d),
+    node_vel: wp.array(dtype=wp.vec3d),
+    sim_step: wp.array(dtype=wp.int32),
+    bond_broken_step_in: wp.array(dtype=wp.int32),
+    bond_failure_force_in: wp.array(dtype=wp.float64),
+    bond_maxwell_force_in: wp.array(dtype=wp.float64),
+    # out
+    bond_broken_step_out: wp.array(dtype=wp.int32),
+    bond_failure_force_out: wp.array(dtype=wp.float64),
+    bond_maxwell_force_out: wp.array(dtype=wp.float64),
+    node_force: wp.array(dtype=wp.vec3d),
+):
+    """Kelvin-Voigt bond (spring k || dashpot c) plus an optional Maxwell arm, over bonds.
+
+    F = k s + c ds/dt + F_M, with the Maxwell arm (spring k_M in series with a
+    dashpot of relaxation time tau = c_M / k_M) obeying dF_M/dt = k_M ds/dt - F_M / tau,
+    integrated exactly over a step for constant ds/dt. s = d - d_eq is the stretch.
+    Tension-only bonds carry no force (and the arm relaxes) while slack.
+    """
+    b = wp.tid()
+    broken = carry_failure(
+        b, update_failure, bond_broken_step_in, bond_failure_force_in, bond_broken_step_out, bond_failure_force_out
+    )
+    f_maxwell = bond_maxwell_force_in[b]
+    if broken >= 0:
+        if update_failure == 1:
+            bond_maxwell_force_out[b] = wp.float64(0.0)
+        return
+    ij = bond_nodes[b]
+    delta = node_pos[ij[1]] - node_pos[ij[0]]
+    length = wp.length(delta)
+    if length <= wp.float64(0.0):
+        return
+    direction = delta / length
+    stretch_rate = wp.dot(node_vel[ij[1]] - node_vel[ij[0]], direction)
+    stretch = length - bond_rest_length[b]
+    tau = bond_maxwell_time[b]
+    if tau > wp.float64(0.0):
+        decay = wp.exp(-dt / tau)
+        f_maxwell = f_maxwell * decay + bond_maxwell_stiffness[b] * stretch_rate * tau * (wp.float64(1.0) - decay)
+    if not bond_carries_load(stretch, compression):
+        f_maxwell = wp.float64(0.0)
+        if update_failure != 0:
+            bond_maxwell_force_out[b] = f_maxwell
+        return
+    force_N = bond_stiffness[b] * stretch + bond_damping[b] * stretch_rate + f_maxwell
+    if compression == 0 and force_N < wp.float64(0.0):
+        force_N = wp.float64(0.0)
+    if update_failure != 0:
+        bond_maxwell_force_out[b] = f_maxwell
+    if force_N > bond_break_force[b]:
+        if update_failure != 0:
+            bond_broken_step_out[b] = sim_step[0]
+            bond_failure_force_out[b] = force_N
+            bond_maxwell_force_out[b] = wp.float64(0.0)
+            return
+    scatter_bond_force(node_force, ij[0], ij[1], delta, length, force_N)
+
+
+@wp.kernel
+def bond_measure(
+    # model
+    bond_nodes: wp.array(dtype=wp.vec2i),
+    bond_initial_length: wp.array(dtype=wp.float64),
+    bond_stiffness: wp.array(dtype=wp.float64),
+    compression: wp.int32,
+    # state in
+    node_pos: wp.array(dtype=wp.vec3d),
+    bond_rest_length: wp.array(dtype=wp.float64),
+    bond_broken_step: wp.array(dtype=wp.int32),
+    # out
+    bond_strain: wp.array(dtype=wp.float32),
+    elastic_energy_J: wp.array(dtype=wp.float64),
+):
+    """Engineering strain of every bond and the elastic energy of intact ones, over bonds."""
+    b = wp.tid()
+    ij = bond_nodes[b]
+    length = wp.length(node_pos[ij[1]] - node_pos[ij[0]])
+    bond_strain[b] = wp.float32((length - bond_initial_length[b]) / bond_initial_length[b])
+    if bond_broken_step[b] >= 0:
+        return
+    stretch = length - bond_rest_length[b]
+    if bond_carries_load(stretch, compression):
+        wp.atomic_add(elastic_energy_J, 0, wp.float64(0.5) * bond_stiffness[b] * stretch * stretch)

@@ -1,0 +1,112 @@
+"""Node kernels: semi-implicit Euler integration with DOF masks, damping, measurements.
+
+DOF mask convention: bit a (a = 0, 1, 2 for x, y, z) of ``node_dof_locked[i]``
+set means axis a of node i does not respond to forces; it moves at the
+prescribed velocity ``node_drive_velocity[i][a]`` (zero: fixed). A locked axis
+with zero prescribed velocity keeps its coordinate bit for bit.
+
+Units: positions [m], velocities [m/s], forces [N], masses [kg], time [s].
+"""
+
+import warp as wp
+
+
+@wp.func
+def cundall_damped(force_N: wp.float64, vel: wp.float64, damping: wp.float64) -> wp.float64:
+    """Cundall local damping: reduce |F| by a fraction ``damping`` when F does work."""
+    if vel == wp.float64(0.0):
+        return force_N
+    return force_N - damping * wp.abs(force_N) * wp.sign(vel)
+
+
+@wp.kernel
+def node_integrate(
+    # model
+    node_inv_mass: wp.array(dtype=wp.float64),
+    node_dof_locked: wp.array(dtype=wp.int32),
+    gravity: wp.vec3d,
+    damping: wp.float64,
+    dt: wp.float64,
+    # control
+    node_drive_velocity: wp.array(dtype=wp.vec3d),
+    # state in
+    node_pos_in: wp.array(dtype=wp.vec3d),
+    node_vel_in: wp.array(dtype=wp.vec3d),
+    sim_step_in: wp.array(dtype=wp.int32),
+    sim_time_in: wp.array(dtype=wp.float64),
+    # in-out (read, then cleared for the next step)
+    node_force: wp.array(dtype=wp.vec3d),
+    # out
+    node_pos_out: wp.array(dtype=wp.vec3d),
+    node_vel_out: wp.array(dtype=wp.vec3d),
+    sim_step_out: wp.array(dtype=wp.int32),
+    sim_time_out: wp.array(dtype=wp.float64),
+):
+    """Semi-implicit Euler step of one node, over nodes; clears the node's force."""
+    i = wp.tid()
+    if i == 0:
+        sim_step_out[0] = sim_step_in[0] + 1
+        sim_time_out[0] = sim_time_in[0] + dt
+    locked = node_dof_locked[i]
+    inv_mass = node_inv_mass[i]
+    force = node_force[i]
+    pos = node_pos_in[i]
+    vel = node_vel_in[i]
+    drive = node_drive_velocity[i]
+    for a in range(3):
+        if (locked >> a) & 1:
+            vel[a] = drive[a]
+            if drive[a] != wp.float64(0.0):
+                pos[a] = pos[a] + dt * drive[a]
+        else:
+            f = cundall_damped(force[a] + gravity[a] / inv_mass, vel[a], damping)
+            vel[a] = vel[a] + dt * f * inv_mass
+            pos[a] = pos[a] + dt * vel[a]
+    node_pos_out[i] = pos
+    node_vel_out[i] = vel
+    node_force[i] = wp.vec3d()
+
+
+@wp.kernel
+def node_measure(
+    # model
+    node_mass: wp.array(dtype=wp.float64),
+    node_dof_locked: wp.array(dtype=wp.int32),
+    # state in
+    node_pos: wp.array(dtype=wp.vec3d),
+    node_vel: wp.array(dtype=wp.vec3d),
+    # out
+    kinetic_energy_J: wp.array(dtype=wp.float64),
+    max_speed_m_s: wp.array(dtype=wp.float64),
+    nonfinite_count: wp.array(dtype=wp.int32),
+):
+    """Kinetic energy of the free DOFs, max speed, and non-finite count, over nodes."""
+    i = wp.tid()
+    locked = node_dof_locked[i]
+    pos = node_pos[i]
+    vel = node_vel[i]
+    ke = wp.float64(0.0)
+    for a in range(3):
+        if not wp.isfinite(pos[a]) or not wp.isfinite(vel[a]):
+            wp.atomic_add(nonfinite_count, 0, 1)
+            return
+        if ((locked >> a) & 1) == 0:
+            ke += vel[a] * vel[a]
+    wp.atomic_add(kinetic_energy_J, 0, wp.float64(0.5) * node_mass[i] * ke)
+    wp.atomic_max(max_speed_m_s, 0, wp.length(vel))
+
+
+@wp.kernel
+def group_force_sum(
+    # model
+    node_group: wp.array(dtype=wp.int32),
+    # in
+    node_force: wp.array(dtype=wp.vec3d),
+    # out
+    group_force: wp.array(dtype=wp.vec3d),
+):
+    """Sum of the bond forces acting on the nodes of each group, over nodes (group -1: none)."""
+    i = wp.tid()
+    g = node_group[i]
+    if g >= 0:
+        wp.atomic_add(group_force, g, node_force[i])

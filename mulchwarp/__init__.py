@@ -1,0 +1,63 @@
+"""mulchwarp: discrete-element simulation of thin plastic mulch film on NVIDIA Warp.
+
+The model follows Wang et al.'s virtual mulch film (YADE PFacets): nodes are
+spheres of radius thickness/2 with lumped mass, bonds are capsule springs
+carrying axial force only (tension-only by default) that break for good above
+F_max = sigma A. See README.md and docs/ for the physics and the protocols.
+
+Public API (SI units throughout): film building (:func:`rectangle_film`,
+:func:`film_from_mesh`), material and calibration, bond laws, the
+Model / State / Control / Solver split, and the test protocols.
+"""
+
+__version__ = "0.1.0"
+
+from .bondlaw import (
+    BOND_LAWS,
+    Anisotropy,
+    ElasticBond,
+    ElastoplasticBond,
+    StrengthScatter,
+    ViscoelasticBond,
+    anisotropic_symmetric_stiffness,
+)
+from .errors import DivergenceError, InputError
+from .film import TOPOLOGIES, Film, film_from_mesh, rectangle_film
+from .material import (
+    FilmMaterial,
+    break_force_from_strength,
+    lattice_bond_stiffness,
+    lattice_poisson_ratio,
+    paper_bond_stiffness,
+    strip_stiffness,
+)
+from .model import Control, Model, ModelBuilder, State
+from .solver import Measurement, Solver
+
+__all__ = [
+    "BOND_LAWS",
+    "Anisotropy",
+    "Control",
+    "DivergenceError",
+    "ElasticBond",
+    "ElastoplasticBond",
+    "Film",
+    "FilmMaterial",
+    "InputError",
+    "Measurement",
+    "Model",
+    "ModelBuilder",
+    "Solver",
+    "State",
+    "StrengthScatter",
+    "TOPOLOGIES",
+    "ViscoelasticBond",
+    "anisotropic_symmetric_stiffness",
+    "break_force_from_strength",
+    "film_from_mesh",
+    "lattice_bond_stiffness",
+    "lattice_poisson_ratio",
+    "paper_bond_stiffness",
+    "rectangle_film",
+    "strip_stiffness",
+]

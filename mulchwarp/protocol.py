@@ -1,0 +1,368 @@
+"""Shared machinery of the virtual test protocols (tensile, trouser tear).
+
+A protocol is a :class:`ProtocolSpec`: a built model, the clamp that pulls and
+the clamp that anchors (with their velocities), a gauge length, and optional
+extra per-frame columns and stop rule. :func:`run_protocol` drives it:
+
+* advances the solver in chunks between output frames (captured graphs),
+* measures clamp forces, kinetic and elastic energy every frame,
+* appends a row to ``curve.csv`` (flushed, so a partial file stays readable),
+* writes USD frames (see :mod:`mulchwarp.usd`) and keeps frames for pictures,
+* stops at separation (no intact bond path between the clamps) plus a short
+  tail, at a maximum elongation, on divergence (with a message) or Ctrl-C,
+* returns a :class:`ProtocolResult` from which the protocol writes its summary.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import os
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from .errors import DivergenceError, InputError
+from .model import Control, Model, State
+from .solver import Solver
+
+log = logging.getLogger(__name__)
+
+BASE_COLUMNS = ("time_s", "displacement_m", "elongation", "force_N")
+
+
+@dataclasses.dataclass
+class ProtocolSpec:
+    """What a protocol run needs.
+
+    Attributes:
+        name: protocol name (for metadata).
+        model, solver, control: built objects; the control's clamp velocities are set by run_protocol.
+        pull_clamp, anchor_clamp: clamp names; the pull direction is v_pull - v_anchor.
+        clamp_velocity_m_s: velocity of each clamp [m/s] (already including any speed-up).
+        gauge_length_m: length the elongation refers to [m].
+        dt_s: time step [s].
+        max_elongation: stop when displacement / gauge length exceeds this.
+        frame_count: target number of output frames up to ``max_elongation``.
+        usd_every: write every n-th output frame to USD (and keep it for pictures).
+        tail_elongation: keep running this much elongation after separation.
+        columns: CSV columns after the base ones, with functions (FrameContext) -> float.
+    """
+
+    name: str
+    model: Model
+    solver: Solver
+    control: Control
+    pull_clamp: str
+    anchor_clamp: str
+    clamp_velocity_m_s: dict
+    gauge_length_m: float
+    dt_s: float
+    max_elongation: float
+    frame_count: int = 1000
+    usd_every: int = 5
+    tail_elongation: float = 0.05
+    columns: dict = dataclasses.field(default_factory=dict)
+    record_fixed_clamp_force: bool = True
+
+    @property
+    def pull_direction(self) -> np.ndarray:
+        rel = np.asarray(self.clamp_velocity_m_s[self.pull_clamp], float) - np.asarray(self.clamp_velocity_m_s[self.anchor_clamp], float)
+        n = np.linalg.norm(rel)
+        if n <= 0.0:
+            raise InputError("the pull and anchor clamps must move relative to each other (nonzero speed)")
+        return rel / n
+
+    @property
+    def separation_speed_m_s(self) -> float:
+        rel = np.asarray(self.clamp_velocity_m_s[self.pull_clamp], float) - np.asarray(self.clamp_velocity_m_s[self.anchor_clamp], float)
+        return float(np.linalg.norm(rel))
+
+
+@dataclasses.dataclass
+class FrameContext:
+    """Passed to extra column functions: the state, its measurement and the frame's bond data."""
+
+    spec: ProtocolSpec
+    state: State
+    measurement: object
+    node_pos_m: np.ndarray
+    bond_intact: np.ndarray
+
+
+@dataclasses.dataclass
+class Frame:
+    """A kept frame (for pictures): positions, intact mask, bond strains."""
+
+    index: int
+    time_s: float
+    elongation: float
+    node_pos_m: np.ndarray
+    bond_intact: np.ndarray
+    bond_strain: np.ndarray
+
+
+@dataclasses.dataclass
+class ProtocolResult:
+    """Everything a protocol needs to summarize a run."""
+
+    status: str  # "separated", "max_elongation", "diverged", "interrupted"
+    message: str
+    columns: tuple
+    rows: np.ndarray  # (frames, len(columns))
+    frames: list
+    steps: int
+    wall_s: float
+    first_break: dict | None
+    separation_elongation: float | None
+    final_state_pos_m: np.ndarray
+    final_bond_intact: np.ndarray
+
+    def column(self, name: str) -> np.ndarray:
+        return self.rows[:, self.columns.index(name)] if self.rows.size else np.zeros(0)
+
+
+def write_json_atomic(path, data) -> None:
+    """Write JSON to ``path`` via a temporary file and rename (never a half-written file)."""
+    from .usd import _json_default
+
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=_json_default, sort_keys=False) + "\n")
+    os.replace(tmp, path)
+
+
+def clamps_connected(model: Model, bond_intact: np.ndarray, a: str, b: str) -> bool:
+    """True when an intact-bond path joins clamp ``a`` to clamp ``b``."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    bonds = model.film.bond_nodes[bond_intact]
+    n = model.node_count
+    graph = coo_matrix((np.ones(len(bonds), dtype=np.int8), (bonds[:, 0], bonds[:, 1])), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    return bool(np.intersect1d(labels[model.clamp_nodes[a]], labels[model.clamp_nodes[b]]).size)
+
+
+def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, progress: bool | None = None) -> ProtocolResult:
+    """Run ``spec`` and write ``curve.csv`` (and the USD file if ``usd_path``) into ``out_dir``."""
+    from .usd import UsdRunWriter
+
+    model, solver, control, state = spec.model, spec.solver, spec.control, spec.model.state()
+    dt = model.check_time_step(spec.dt_s)
+    for name, v in spec.clamp_velocity_m_s.items():
+        control.set_clamp_velocity(name, v)
+    direction = spec.pull_direction
+    speed = spec.separation_speed_m_s
+    total_time = spec.max_elongation * spec.gauge_length_m / speed
+    total_steps = max(1, int(math.ceil(total_time / dt)))
+    steps_per_frame = max(1, int(round(total_steps / max(1, spec.frame_count))))
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    columns = list(BASE_COLUMNS)
+    if spec.record_fixed_clamp_force:
+        columns.append("force_fixed_clamp_N")
+    columns += ["broken_bonds", *spec.columns.keys(), "kinetic_energy_J", "elastic_energy_J"]
+    csv_path = out_dir / "curve.csv"
+    usd_every = max(1, int(spec.usd_every))
+    frame_time_s = steps_per_frame * dt * usd_every
+    writer = UsdRunWriter(usd_path, model, 1.0 / frame_time_s, usd_metadata) if usd_path is not None else None
+    rows: list = []
+    frames: list = []
+    status, message = "max_elongation", f"reached the maximum elongation {spec.max_elongation:g}"
+    first_break = None
+    separation_elongation = None
+    broken_prev = 0
+    stop_at_step = None
+    pos_np = model.film.node_pos_m
+    intact_np = np.ones(model.bond_count, dtype=bool)
+    show = sys.stderr.isatty() if progress is None else progress
+    bar = None
+    if show:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total_steps, unit="step", unit_scale=True, desc=spec.name, leave=True)
+    t_wall = time.perf_counter()
+    frame = 0
+    with open(csv_path, "w", buffering=1) as csv:
+        csv.write(",".join(columns) + "\n")
+        try:
+            while True:
+                meas = solver.measure(state)
+                pos_np = state.node_pos.numpy()
+                broken_step = state.bond_broken_step.numpy()
+                intact_np = broken_step < 0
+                nbroken = int((~intact_np).sum())
+                time_s = meas.time_s
+                disp = speed * time_s
+                elong = disp / spec.gauge_length_m
+                force = float(np.dot(meas.clamp_force_N[spec.pull_clamp], direction))
+                row = [time_s, disp, elong, force]
+                if spec.record_fixed_clamp_force:
+                    row.append(float(-np.dot(meas.clamp_force_N[spec.anchor_clamp], direction)))
+                row.append(nbroken)
+                ctx = FrameContext(spec, state, meas, pos_np, intact_np)
+                row += [float(fn(ctx)) for fn in spec.columns.values()]
+                row += [meas.kinetic_energy_J, meas.elastic_energy_J]
+                rows.append(row)
+                csv.write(",".join(f"{v:.9g}" if isinstance(v, float) else str(v) for v in row) + "\n")
+                if nbroken and first_break is None:
+                    first_break = _first_break(model, state, broken_step, dt)
+                if nbroken != broken_prev and separation_elongation is None:
+                    if not clamps_connected(model, intact_np, spec.pull_clamp, spec.anchor_clamp):
+                        separation_elongation = elong
+                        stop_at_step = meas.step + int(math.ceil(spec.tail_elongation * spec.gauge_length_m / speed / dt))
+                        status, message = "separated", f"the clamps separated at elongation {elong:.4g}"
+                broken_prev = nbroken
+                if frame % usd_every == 0 or (stop_at_step is not None and meas.step >= stop_at_step):
+                    strain = solver.bond_strain(state)
+                    frames.append(Frame(frame, time_s, elong, pos_np.astype(np.float32), intact_np.copy(), strain))
+                    if writer is not None:
+                        offsets = {n: np.asarray(spec.clamp_velocity_m_s[n], float) * time_s for n in model.clamp_names}
+                        writer.write_frame(pos_np, intact_np, strain, offsets)
+                if stop_at_step is not None and meas.step >= stop_at_step:
+                    break
+                if meas.step >= total_steps:
+                    break
+                n = steps_per_frame if stop_at_step is None else min(steps_per_frame, max(1, stop_at_step - meas.step))
+                solver.advance(state, control, dt, n)
+                if bar is not None:
+                    bar.update(n)
+                frame += 1
+        except DivergenceError as exc:
+            status, message = "diverged", str(exc)
+            log.error("%s", exc)
+        except KeyboardInterrupt:
+            status, message = "interrupted", "stopped by the user (Ctrl-C); outputs hold the frames so far"
+            log.warning("%s", message)
+        finally:
+            if bar is not None:
+                bar.close()
+            if writer is not None:
+                writer.close()
+    wall = time.perf_counter() - t_wall
+    return ProtocolResult(
+        status=status,
+        message=message,
+        columns=tuple(columns),
+        rows=np.asarray(rows, dtype=np.float64),
+        frames=frames,
+        steps=state.step_count,
+        wall_s=wall,
+        first_break=first_break,
+        separation_elongation=separation_elongation,
+        final_state_pos_m=pos_np,
+        final_bond_intact=intact_np,
+    )
+
+
+def _first_break(model: Model, state: State, broken_step: np.ndarray, dt: float) -> dict:
+    """Where and when the first bond broke: rest midpoint normalized by the film's bounding box."""
+    broken = np.flatnonzero(broken_step >= 0)
+    first_step = broken_step[broken].min()
+    candidates = broken[broken_step[broken] == first_step]
+    force = state.bond_failure_force.numpy()
+    b = int(candidates[np.argmax(force[candidates])])
+    film = model.film
+    mid = film.node_pos_m[film.bond_nodes[b]].mean(axis=0)
+    lo, hi = film.bounds_m
+    span = np.where(hi - lo > 0, hi - lo, 1.0)
+    rel = (mid - lo) / span
+    return {
+        "bond": b,
+        "step": int(first_step),
+        "time_s": float(first_step * dt),
+        "failure_force_N": float(force[b]),
+        "rest_midpoint_m": mid.tolist(),
+        "along": float(rel[0]),
+        "across": float(rel[1]),
+        "bonds_broken_that_step": int(candidates.size),
+    }
+
+
+def quasi_static_indicators(result: ProtocolResult, peak_force_N: float, warn_kinetic_ratio=0.05, warn_force_mismatch=0.05) -> dict:
+    """Kinetic / elastic energy and clamp-force mismatch over the loaded part of the run (before the first break)."""
+    ke = result.column("kinetic_energy_J")
+    ee = result.column("elastic_energy_J")
+    f = result.column("force_N")
+    broken = result.column("broken_bonds")
+    loaded = (ee > 0.01 * ee.max()) & (broken == 0) if ee.size and ee.max() > 0 else np.zeros(ke.shape, bool)
+    out = {"frames_used": int(loaded.sum())}
+    if loaded.any():
+        ratio = ke[loaded] / ee[loaded]
+        out["kinetic_to_elastic_max"] = float(ratio.max())
+        out["kinetic_to_elastic_mean"] = float(ratio.mean())
+        if "force_fixed_clamp_N" in result.columns:
+            ff = result.column("force_fixed_clamp_N")
+            mismatch = np.abs(f[loaded] - ff[loaded]) / max(abs(peak_force_N), 1e-300)
+            out["clamp_force_mismatch_max"] = float(mismatch.max())
+            out["clamp_force_mismatch_mean"] = float(mismatch.mean())
+    warnings = []
+    if out.get("kinetic_to_elastic_mean", 0.0) > warn_kinetic_ratio:
+        warnings.append(
+            f"not quasi-static: mean kinetic/elastic energy {out['kinetic_to_elastic_mean']:.3g} > {warn_kinetic_ratio}; lower the speed-up"
+        )
+    if out.get("clamp_force_mismatch_mean", 0.0) > warn_force_mismatch:
+        warnings.append(
+            f"not quasi-static: the clamp forces differ by {100 * out['clamp_force_mismatch_mean']:.3g}% of the peak on average; lower the speed-up"
+        )
+    out["quasi_static"] = not warnings
+    out["warnings"] = warnings
+    return out
+
+
+def initial_stiffness(displacement_m: np.ndarray, force_N: np.ndarray, elongation: np.ndarray, lo=0.002, hi=0.02) -> float:
+    """Least-squares slope dF/dl [N/m] over the small-strain window lo <= elongation <= hi."""
+    sel = (elongation >= lo) & (elongation <= hi)
+    if sel.sum() < 3:
+        sel = np.argsort(np.abs(elongation - hi))[:3]
+    x, y = displacement_m[sel], force_N[sel]
+    A = np.stack([x, np.ones_like(x)], axis=1)
+    slope, _ = np.linalg.lstsq(A, y, rcond=None)[0]
+    return float(slope)
+
+
+def compare_reference(reference_csv, displacement_m: np.ndarray, force_N: np.ndarray, gauge_length_m: float, sim_break_elongation):
+    """Read a measured curve (columns displacement_m or displacement_mm, force_N) and compare with the run."""
+    path = Path(reference_csv)
+    if not path.exists():
+        raise InputError(f"reference file {str(path)!r} does not exist")
+    import csv
+
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        names = reader.fieldnames or []
+        if "force_N" not in names or not ({"displacement_m", "displacement_mm"} & set(names)):
+            raise InputError(f"reference CSV needs columns displacement_m (or displacement_mm) and force_N; it has {names}")
+        data = list(reader)
+    try:
+        if "displacement_m" in names:
+            rd = np.array([float(r["displacement_m"]) for r in data])
+        else:
+            rd = np.array([float(r["displacement_mm"]) for r in data]) * 1e-3
+        rf = np.array([float(r["force_N"]) for r in data])
+    except ValueError as exc:
+        raise InputError(f"reference CSV {path}: non-numeric value ({exc})") from None
+    order = np.argsort(rd)
+    rd, rf = rd[order], rf[order]
+    lo, hi = max(rd.min(), displacement_m.min()), min(rd.max(), displacement_m.max())
+    out = {
+        "file": str(path),
+        "peak_force_N": float(rf.max()),
+        "peak_force_difference_N": float(force_N.max() - rf.max()),
+        # The measured film has broken where the force last stands above 5% of its peak.
+        "elongation_at_break": float(rd[np.flatnonzero(rf >= 0.05 * rf.max())[-1]] / gauge_length_m),
+    }
+    if sim_break_elongation is not None:
+        out["elongation_at_break_difference"] = float(sim_break_elongation - out["elongation_at_break"])
+    if hi > lo:
+        grid = np.linspace(lo, hi, 200)
+        diff = np.interp(grid, displacement_m, force_N) - np.interp(grid, rd, rf)
+        out["rms_force_error_N"] = float(np.sqrt(np.mean(diff**2)))
+        out["common_displacement_range_m"] = [float(lo), float(hi)]
+    return out, (rd, rf)

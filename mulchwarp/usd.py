@@ -1,0 +1,301 @@
+"""USD export of a run (time samples) and a reader that turns a run back into NumPy arrays.
+
+Layout of a run stage (Z up, metersPerUnit = 1, time code k = output frame k,
+``timeCodesPerSecond`` = frames per *simulated* second, so time code / rate is the
+simulated time):
+
+* ``/Run/Film`` (Mesh): the PFacets. ``points`` time-sampled every frame (float32).
+  Broken facets (any of their bonds broken) are listed in time-sampled
+  ``holeIndices``, authored only on frames where the set changes. Holes keep the
+  topology fixed, so face index = facet id on every frame (also stored as the
+  uniform int primvar ``facetId``): per-facet data lines up without remapping,
+  which re-authored topology would break.
+* ``/Run/Bonds`` (BasisCurves, linear, 2 vertices per bond): ``points``
+  time-sampled; uniform primvars ``intact`` (int, authored when it changes) and
+  ``strain`` (float, every frame); constant ``bondNodes`` (int2 pairs).
+* ``/Run/Nodes`` (Points, optional): node spheres with width = thickness.
+* ``/Run/Clamps/<name>`` (Xform): time-sampled translate of the clamp, with a
+  ``Points`` child showing its nodes at rest.
+* Layer custom data: mulchwarp and Warp versions, protocol name, inputs (JSON).
+
+The stage is saved every ``save_interval_s`` seconds of wall time and on close,
+so an interrupted or diverged run leaves a valid file with the frames so far.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _pxr():
+    try:
+        from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+    except ImportError as exc:  # pragma: no cover - usd-core is a dependency
+        raise ImportError("USD export needs the 'usd-core' package (pip install usd-core)") from exc
+    return Gf, Sdf, Usd, UsdGeom, Vt
+
+
+def broken_facets(facet_bonds: np.ndarray, bond_intact: np.ndarray) -> np.ndarray:
+    """Indices of facets with at least one broken bond."""
+    return np.flatnonzero(~bond_intact[facet_bonds].all(axis=1)).astype(np.int32)
+
+
+class UsdRunWriter:
+    """Writes the frames of a run progressively to a USD file (.usdc binary or .usda text)."""
+
+    def __init__(
+        self,
+        path,
+        model,
+        frames_per_second: float,
+        metadata: dict | None = None,
+        write_nodes: bool = True,
+        save_interval_s: float = 10.0,
+    ):
+        Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
+        self._Vt, self._Gf = Vt, Gf
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.path.exists():
+            self.path.unlink()
+        self.model = model
+        self.frame_count = 0
+        self.save_interval_s = float(save_interval_s)
+        self._last_save = time.monotonic()
+        self._last_intact = None
+        self._last_holes = None
+        film = model.film
+        self._bond_nodes = film.bond_nodes
+        self._facet_bonds = film.facet_bonds
+
+        stage = Usd.Stage.CreateNew(str(self.path))
+        self.stage = stage
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+        UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+        stage.SetTimeCodesPerSecond(float(frames_per_second))
+        stage.SetFramesPerSecond(float(frames_per_second))
+        stage.SetStartTimeCode(0.0)
+        stage.SetEndTimeCode(0.0)
+        root = UsdGeom.Xform.Define(stage, "/Run")
+        stage.SetDefaultPrim(root.GetPrim())
+        import warp
+
+        from . import __version__
+
+        data = {
+            "mulchwarp_version": __version__,
+            "warp_version": warp.config.version,
+            "node_count": int(model.node_count),
+            "bond_count": int(model.bond_count),
+            "facet_count": int(model.facet_count),
+            "node_radius_m": float(model.node_radius_m),
+            "frames_per_simulated_second": float(frames_per_second),
+        }
+        if metadata:
+            data["run"] = json.dumps(metadata, default=_json_default, sort_keys=True)
+        stage.GetRootLayer().customLayerData = data
+
+        mesh = UsdGeom.Mesh.Define(stage, "/Run/Film")
+        mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(model.facet_count, 3, dtype=np.int32)))
+        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(film.facet_nodes.ravel().astype(np.int32)))
+        mesh.CreateDoubleSidedAttr(True)
+        pv = UsdGeom.PrimvarsAPI(mesh.GetPrim())
+        pv.CreatePrimvar("facetId", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.uniform).Set(
+            Vt.IntArray.FromNumpy(np.arange(model.facet_count, dtype=np.int32))
+        )
+        self._mesh_points = mesh.CreatePointsAttr()
+        self._mesh_holes = mesh.CreateHoleIndicesAttr()
+        self._mesh_extent = mesh.CreateExtentAttr()
+
+        curves = UsdGeom.BasisCurves.Define(stage, "/Run/Bonds")
+        curves.CreateTypeAttr(UsdGeom.Tokens.linear)
+        curves.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(model.bond_count, 2, dtype=np.int32)))
+        curves.CreateWidthsAttr(Vt.FloatArray([float(2.0 * model.node_radius_m)]))
+        curves.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+        cpv = UsdGeom.PrimvarsAPI(curves.GetPrim())
+        self._bond_points = curves.CreatePointsAttr()
+        self._bond_intact = cpv.CreatePrimvar("intact", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.uniform)
+        self._bond_strain = cpv.CreatePrimvar("strain", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.uniform)
+        cpv.CreatePrimvar("bondNodes", Sdf.ValueTypeNames.Int2Array, UsdGeom.Tokens.constant).Set(
+            Vt.Vec2iArray.FromNumpy(film.bond_nodes.astype(np.int32))
+        )
+
+        self._node_points = None
+        if write_nodes:
+            pts = UsdGeom.Points.Define(stage, "/Run/Nodes")
+            pts.CreateWidthsAttr(Vt.FloatArray([float(2.0 * model.node_radius_m)]))
+            pts.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+            self._node_points = pts.CreatePointsAttr()
+
+        self._clamp_translate = {}
+        UsdGeom.Scope.Define(stage, "/Run/Clamps")
+        for name in model.clamp_names:
+            xf = UsdGeom.Xform.Define(stage, f"/Run/Clamps/{_prim_name(name)}")
+            self._clamp_translate[name] = xf.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble)
+            cp = UsdGeom.Points.Define(stage, f"/Run/Clamps/{_prim_name(name)}/Nodes")
+            rest = film.node_pos_m[model.clamp_nodes[name]].astype(np.float32)
+            cp.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(rest))
+            cp.CreateWidthsAttr(Vt.FloatArray([float(4.0 * model.node_radius_m)]))
+            cp.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+        self.save()
+
+    def write_frame(self, node_pos_m: np.ndarray, bond_intact: np.ndarray, bond_strain: np.ndarray, clamp_offset_m: dict) -> int:
+        """Author frame k = frames written so far; returns k. Positions are stored as float32."""
+        Vt = self._Vt
+        k = self.frame_count
+        t = float(k)
+        pos32 = np.ascontiguousarray(node_pos_m, dtype=np.float32)
+        self._mesh_points.Set(Vt.Vec3fArray.FromNumpy(pos32), t)
+        lo, hi = pos32.min(axis=0), pos32.max(axis=0)
+        self._mesh_extent.Set(Vt.Vec3fArray.FromNumpy(np.stack([lo, hi])), t)
+        if self._node_points is not None:
+            self._node_points.Set(Vt.Vec3fArray.FromNumpy(pos32), t)
+        self._bond_points.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(pos32[self._bond_nodes].reshape(-1, 3))), t)
+        intact = np.asarray(bond_intact, dtype=bool)
+        if self._last_intact is None or not np.array_equal(intact, self._last_intact):
+            self._bond_intact.Set(Vt.IntArray.FromNumpy(intact.astype(np.int32)), t)
+            holes = broken_facets(self._facet_bonds, intact)
+            if self._last_holes is None or not np.array_equal(holes, self._last_holes):
+                self._mesh_holes.Set(Vt.IntArray.FromNumpy(holes), t)
+                self._last_holes = holes
+            self._last_intact = intact.copy()
+        self._bond_strain.Set(Vt.FloatArray.FromNumpy(np.ascontiguousarray(bond_strain, dtype=np.float32)), t)
+        for name, op in self._clamp_translate.items():
+            off = np.asarray(clamp_offset_m.get(name, (0.0, 0.0, 0.0)), dtype=np.float64)
+            op.Set(self._Gf.Vec3d(*off.tolist()), t)
+        self.frame_count += 1
+        self.stage.SetEndTimeCode(float(self.frame_count - 1))
+        if time.monotonic() - self._last_save > self.save_interval_s:
+            self.save()
+        return k
+
+    def save(self) -> None:
+        """Write the stage to disk (USD replaces the file atomically)."""
+        self.stage.GetRootLayer().Save()
+        self._last_save = time.monotonic()
+
+    def close(self) -> None:
+        self.save()
+
+
+def _prim_name(name: str) -> str:
+    out = "".join(c if c.isalnum() or c == "_" else "_" for c in name)
+    return out if out and not out[0].isdigit() else f"_{out}"
+
+
+def _json_default(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer)):
+        return obj.item()
+    if dataclasses.is_dataclass(obj):
+        return dataclasses.asdict(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    return str(obj)
+
+
+@dataclasses.dataclass
+class UsdRun:
+    """A run read back from USD.
+
+    Attributes:
+        time_codes: (F,) frame time codes.
+        time_s: (F,) simulated time of each frame [s].
+        node_pos_m: (F, N, 3) float32 positions [m].
+        bond_intact: (F, B) bool intact flags.
+        bond_strain: (F, B) float32 bond strains.
+        bond_nodes: (B, 2) int32.
+        facet_nodes: (F_facets, 3) int32.
+        hole_indices: list of (frame) int arrays of broken facets.
+        metadata: the layer's custom data (``run`` decoded from JSON).
+    """
+
+    time_codes: np.ndarray
+    time_s: np.ndarray
+    node_pos_m: np.ndarray
+    bond_intact: np.ndarray
+    bond_strain: np.ndarray
+    bond_nodes: np.ndarray
+    facet_nodes: np.ndarray
+    hole_indices: list
+    metadata: dict
+
+    @property
+    def frame_count(self) -> int:
+        return int(self.time_codes.size)
+
+
+def find_usd(path) -> Path:
+    """The USD file of a run: ``path`` itself, or the single .usd* file in a run folder."""
+    p = Path(path)
+    if p.is_dir():
+        files = sorted(q for q in p.iterdir() if q.suffix in (".usd", ".usdc", ".usda"))
+        if not files:
+            raise FileNotFoundError(f"no .usd/.usdc/.usda file in {p}")
+        return files[0]
+    if not p.exists():
+        raise FileNotFoundError(f"{p} does not exist")
+    return p
+
+
+def read_run_usd(path) -> UsdRun:
+    """Read a run written by :class:`UsdRunWriter` back into NumPy arrays (float32 positions exact)."""
+    Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
+    path = find_usd(path)
+    stage = Usd.Stage.Open(str(path))
+    if stage is None:
+        raise OSError(f"cannot open USD stage {path}")
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Run/Film"))
+    curves = UsdGeom.BasisCurves(stage.GetPrimAtPath("/Run/Bonds"))
+    if not mesh or not curves:
+        raise ValueError(f"{path} is not a mulchwarp run (no /Run/Film mesh or /Run/Bonds curves)")
+    points_attr = mesh.GetPointsAttr()
+    codes = np.array(points_attr.GetTimeSamples(), dtype=np.float64)
+    rate = stage.GetTimeCodesPerSecond()
+    cpv = UsdGeom.PrimvarsAPI(curves.GetPrim())
+    intact_attr = cpv.GetPrimvar("intact").GetAttr()
+    strain_attr = cpv.GetPrimvar("strain").GetAttr()
+    holes_attr = mesh.GetHoleIndicesAttr()
+    pos = np.stack([np.array(points_attr.Get(t), dtype=np.float32) for t in codes]) if codes.size else np.zeros((0, 0, 3), np.float32)
+    intact = np.stack([np.array(intact_attr.Get(t), dtype=np.int32) != 0 for t in codes]) if codes.size else np.zeros((0, 0), bool)
+    strain = np.stack([np.array(strain_attr.Get(t), dtype=np.float32) for t in codes]) if codes.size else np.zeros((0, 0), np.float32)
+    holes = [np.array(holes_attr.Get(t) or [], dtype=np.int32) for t in codes]
+    meta = dict(stage.GetRootLayer().customLayerData)
+    if "run" in meta:
+        meta["run"] = json.loads(meta["run"])
+    return UsdRun(
+        time_codes=codes,
+        time_s=codes / rate,
+        node_pos_m=pos,
+        bond_intact=intact,
+        bond_strain=strain,
+        bond_nodes=np.array(cpv.GetPrimvar("bondNodes").Get(), dtype=np.int32).reshape(-1, 2),
+        facet_nodes=np.array(mesh.GetFaceVertexIndicesAttr().Get(), dtype=np.int32).reshape(-1, 3),
+        hole_indices=holes,
+        metadata=meta,
+    )
+
+
+def describe_run(path) -> str:
+    """Text summary of a run's USD: frames, time range, counts, broken counts at the last frame."""
+    run = read_run_usd(path)
+    lines = [f"file: {find_usd(path)}"]
+    meta = run.metadata
+    lines.append(f"mulchwarp {meta.get('mulchwarp_version', '?')}, warp {meta.get('warp_version', '?')}")
+    if isinstance(meta.get("run"), dict) and "protocol" in meta["run"]:
+        lines.append(f"protocol: {meta['run']['protocol']}")
+    lines.append(f"frames: {run.frame_count}")
+    if run.frame_count:
+        lines.append(f"simulated time: {run.time_s[0]:.6g} .. {run.time_s[-1]:.6g} s")
+    n_nodes = run.node_pos_m.shape[1] if run.frame_count else meta.get("node_count", 0)
+    lines.append(f"nodes: {n_nodes}  bonds: {run.bond_nodes.shape[0]}  facets: {run.facet_nodes.shape[0]}")
+    if run.frame_count:
+        lines.append(f"broken at last frame: bonds {int((~run.bond_intact[-1]).sum())}  facets {int(run.hole_indices[-1].size)}")
+    return "\n".join(lines)
