@@ -105,6 +105,7 @@ class Frame:
     node_pos_m: np.ndarray
     bond_intact: np.ndarray
     bond_strain: np.ndarray
+    label: str = ""
 
 
 @dataclasses.dataclass

@@ -1,0 +1,299 @@
+"""The paper's virtual tensile test (section 6.1; GB/T 13022-1991).
+
+A strip W x L (20 mm x 60 mm between the clamps) lies along x. The nodes of the
+end row x = 0 are fixed in all DOFs; the nodes of the row x = L move at the
+(sped-up) pull speed along +x with their other DOFs blocked; all other nodes are
+free; gravity is off. The run goes until no intact bond path joins the clamps
+(plus a short tail that shows the spring-back) or a maximum elongation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import platform
+from pathlib import Path
+
+import numpy as np
+
+from .calibration import model_pull_stiffness
+from .cliargs import POS
+from .config import FilmRunConfig
+from .errors import InputError, require_finite_positive
+from .film import rectangle_film
+from .material import strip_stiffness
+from .model import ModelBuilder
+from .outputs import new_run_dir, pick_frames, plot_curve, plot_morphology
+from .protocol import (
+    ProtocolSpec,
+    compare_reference,
+    initial_stiffness,
+    quasi_static_indicators,
+    run_protocol,
+    write_json_atomic,
+)
+from .solver import Solver
+
+log = logging.getLogger(__name__)
+
+STANDARD_SPEED_M_S = 50e-3 / 60.0  # GB/T 13022: 50 mm/min
+
+
+@dataclasses.dataclass(frozen=True)
+class TensileConfig(FilmRunConfig):
+    """Tensile test inputs (SI); defaults are the paper's."""
+
+    width_m: float = 0.02
+    length_m: float = 0.06
+    pull_speed_m_s: float = STANDARD_SPEED_M_S
+    max_elongation: float = 4.0
+
+    def __post_init__(self):
+        super().__post_init__()
+        require_finite_positive("width_m", self.width_m, "m")
+        require_finite_positive("length_m", self.length_m, "m")
+        require_finite_positive("pull_speed_m_s", self.pull_speed_m_s, "m/s")
+        require_finite_positive("max_elongation", self.max_elongation)
+
+
+TENSILE_FLAGS = (
+    ("--width-mm", "width_m", POS, 1e-3, "strip width W [mm] (default 20)"),
+    ("--length-mm", "length_m", POS, 1e-3, "length between clamps L [mm] (default 60)"),
+    ("--speed-mm-min", "pull_speed_m_s", POS, 1e-3 / 60.0, "standard pull speed [mm/min] (default 50), before --speedup"),
+    ("--max-elongation", "max_elongation", POS, 1.0, "stop at this elongation (default 4 = 400%)"),
+)
+
+
+@dataclasses.dataclass
+class TensileSetup:
+    """Everything built for a tensile run."""
+
+    config: TensileConfig
+    film: object
+    model: object
+    solver: Solver
+    control: object
+    spec: ProtocolSpec
+
+
+def build(config: TensileConfig | None = None) -> TensileSetup:
+    """Build the strip, its clamps, the model, solver and protocol spec (nothing runs)."""
+    cfg = config or TensileConfig()
+    film = rectangle_film(cfg.width_m, cfg.length_m, cfg.spacing_m, cfg.topology)
+    builder = ModelBuilder(film, cfg.material(), cfg.make_bond_law(cfg.width_m), mass_scale=cfg.mass_scale)
+    builder.anisotropy = cfg.anisotropy()
+    builder.strength_scatter = cfg.strength_scatter()
+    builder.add_clamp("fixed", film.nodes_in_box(hi=(0.0, None, None)), "xyz")
+    builder.add_clamp("moving", film.nodes_in_box(lo=(cfg.length_m, None, None)), "xyz")
+    model = builder.finalize(cfg.device)
+    solver = Solver(model, damping=cfg.damping)
+    dt = cfg.dt_s if cfg.dt_s is not None else cfg.dt_safety * solver.stable_dt_s
+    model.check_time_step(dt)
+    speed = cfg.pull_speed_m_s * cfg.speedup
+    control = model.control()
+    widths = _ColumnWidths(film, cfg.length_m)
+    spec = ProtocolSpec(
+        name="tensile",
+        model=model,
+        solver=solver,
+        control=control,
+        pull_clamp="moving",
+        anchor_clamp="fixed",
+        clamp_velocity_m_s={"fixed": (0.0, 0.0, 0.0), "moving": (speed, 0.0, 0.0)},
+        gauge_length_m=cfg.length_m,
+        dt_s=dt,
+        max_elongation=cfg.max_elongation,
+        frame_count=cfg.frames,
+        usd_every=cfg.usd_every,
+        columns={"mid_width_ratio": widths.mid_ratio, "min_width_ratio": widths.min_ratio},
+    )
+    return TensileSetup(cfg, film, model, solver, control, spec)
+
+
+class _ColumnWidths:
+    """Width (y extent) of each grid column of the strip, relative to the initial width."""
+
+    def __init__(self, film, length_m: float):
+        x = film.node_pos_m[:, 0] / film.spacing_m
+        col = np.round(x).astype(np.int64)
+        on_grid = np.abs(x - col) < 1e-6
+        inner = on_grid & (col > 0) & (col < int(round(length_m / film.spacing_m)))
+        self.nodes = np.flatnonzero(inner)
+        self.cols = col[self.nodes]
+        order = np.argsort(self.cols, kind="stable")
+        self.nodes, self.cols = self.nodes[order], self.cols[order]
+        self.starts = np.flatnonzero(np.r_[True, np.diff(self.cols) != 0])
+        self.mid = int(np.argmin(np.abs(self.cols[self.starts] - 0.5 * length_m / film.spacing_m)))
+        y = film.node_pos_m[:, 1]
+        self.width0 = float(y.max() - y.min())
+
+    def ratios(self, pos: np.ndarray) -> np.ndarray:
+        if self.nodes.size == 0:
+            return np.ones(1)
+        y = pos[self.nodes, 1]
+        return (np.maximum.reduceat(y, self.starts) - np.minimum.reduceat(y, self.starts)) / self.width0
+
+    def mid_ratio(self, ctx) -> float:
+        return float(self.ratios(ctx.node_pos_m)[self.mid])
+
+    def min_ratio(self, ctx) -> float:
+        return float(self.ratios(ctx.node_pos_m).min())
+
+
+def run(config: TensileConfig | None = None, out_dir=None, reference=None, write_usd: bool = True, progress=None) -> dict:
+    """Run the tensile test, write the run folder, return the summary dict."""
+    cfg = config or TensileConfig()
+    setup = build(cfg)
+    if reference is not None and not Path(reference).exists():
+        raise InputError(f"reference file {str(reference)!r} does not exist")
+    out = Path(out_dir) if out_dir is not None else new_run_dir("tensile")
+    out.mkdir(parents=True, exist_ok=True)
+    resolved = resolved_inputs(setup)
+    write_json_atomic(out / "config.resolved.json", resolved)
+    usd_path = out / "tensile.usdc" if write_usd else None
+    result = run_protocol(setup.spec, out, usd_path=usd_path, usd_metadata={"protocol": "tensile", "inputs": resolved}, progress=progress)
+    summary = summarize(setup, result, resolved, reference, out)
+    write_json_atomic(out / "summary.json", summary)
+    write_pictures(setup, result, summary, out)
+    return summary
+
+
+def resolved_inputs(setup: TensileSetup) -> dict:
+    m, spec = setup.model, setup.spec
+    return {
+        "protocol": "tensile (GB/T 13022-1991, paper section 6.1)",
+        "config": dataclasses.asdict(setup.config),
+        "bond_law": m.bond_law.parameters(),
+        "dt_s": spec.dt_s,
+        "stable_dt_s": setup.solver.stable_dt_s,
+        "pull_speed_simulated_m_s": spec.separation_speed_m_s,
+        "node_count": m.node_count,
+        "bond_count": m.bond_count,
+        "facet_count": m.facet_count,
+        "total_mass_kg": m.total_mass_kg,
+    }
+
+
+def summarize(setup: TensileSetup, result, resolved: dict, reference, out: Path) -> dict:
+    cfg, model = setup.config, setup.model
+    d = result.column("displacement_m")
+    f = result.column("force_N")
+    e = result.column("elongation")
+    ipk = int(np.argmax(f)) if f.size else 0
+    peak = float(f[ipk]) if f.size else 0.0
+    k0 = initial_stiffness(d, f, e) if f.size > 3 else float("nan")
+    free_edge = strip_stiffness(model.bond_law.stiffness_N_m, cfg.spacing_m, cfg.width_m, cfg.length_m, cfg.topology, model.compression)
+    static = model_pull_stiffness(model, "fixed", "moving")["stiffness_N_per_m"] if model.anisotropy is None else None
+    first = result.first_break
+    broken = result.column("broken_bonds")
+    first_break_elong = float(e[np.argmax(broken > 0)]) if (broken > 0).any() else None
+    final_strain = None
+    if result.frames:
+        last = result.frames[-1]
+        final_strain = float(np.mean(last.bond_strain[last.bond_intact])) if last.bond_intact.any() else None
+    qs = quasi_static_indicators(result, peak)
+    for w in qs["warnings"]:
+        log.warning("%s", w)
+    summary = {
+        "status": result.status,
+        "message": result.message,
+        "initial_stiffness_N_per_m": k0,
+        "predicted_initial_stiffness_N_per_m": {
+            "static_solve_clamped": static,
+            "free_edge_formula": free_edge,
+            "target_E_D_W_over_L": cfg.youngs_modulus_Pa * cfg.thickness_m * cfg.width_m / cfg.length_m,
+        },
+        "initial_stiffness_vs_static_solve": (k0 / static - 1.0) if static else None,
+        "peak_force_N": peak,
+        "displacement_at_peak_m": float(d[ipk]) if d.size else 0.0,
+        "elongation_at_peak": float(e[ipk]) if e.size else 0.0,
+        "elongation_at_first_break": first_break_elong,
+        "elongation_at_separation": result.separation_elongation,
+        "first_break_position": None if first is None else {"along": first["along"], "across": first["across"], **first},
+        "min_width_ratio_at_peak": float(result.column("min_width_ratio")[ipk]) if f.size else None,
+        "mid_width_ratio_at_peak": float(result.column("mid_width_ratio")[ipk]) if f.size else None,
+        "final_mean_bond_strain": final_strain,
+        "bond_law": {**model.bond_law.parameters(), "compression": model.compression},
+        "steps": result.steps,
+        "wall_time_s": result.wall_s,
+        "steps_per_second": result.steps / result.wall_s if result.wall_s > 0 else None,
+        "device": str(model.device),
+        "machine": platform.processor() or platform.machine(),
+        "quasi_static": qs,
+        "inputs": resolved,
+        "run_folder": str(out),
+    }
+    if reference is not None:
+        cmp, _ = compare_reference(reference, d, f, cfg.length_m, result.separation_elongation)
+        summary["reference"] = cmp
+    return summary
+
+
+def write_pictures(setup: TensileSetup, result, summary: dict, out: Path, reference=None) -> None:
+    d, f = result.column("displacement_m"), result.column("force_N")
+    if not f.size:
+        return
+    ann = [(f"peak {summary['peak_force_N']:.3g} N", summary["displacement_at_peak_m"], summary["peak_force_N"])]
+    if summary["elongation_at_separation"] is not None:
+        xs = summary["elongation_at_separation"] * setup.config.length_m
+        ann.append((f"separation at {100 * summary['elongation_at_separation']:.0f}%", xs, float(np.interp(xs, d, f))))
+    ref = None
+    if "reference" in summary:
+        _, ref = compare_reference(summary["reference"]["file"], d, f, setup.config.length_m, None)
+    law = summary["bond_law"]
+    title = f"virtual tensile test: {law['name']} bonds, {'with' if law['compression'] else 'no'} compression"
+    plot_curve(out / "curve.png", d, f, title, ann, ref)
+    sep = summary["elongation_at_separation"]
+    if result.frames:
+        brk = sep if sep is not None else result.frames[-1].elongation
+        targets = [0.0, 0.5 * brk, brk * 0.999, result.frames[-1].elongation]
+        labels = ["0%", f"{50 * brk:.0f}% (half of break)", f"{100 * brk:.0f}% (break)", "after separation" if sep is not None else "end"]
+        plot_morphology(out / "morphology.png", setup.film, pick_frames(result.frames, targets, labels), title, view=(0, 1))
+    plot_width(out / "width.png", result)
+
+
+def plot_width(path: Path, result) -> None:
+    from .outputs import _pyplot, _save
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    e = result.column("elongation")
+    ax.plot(100 * e, result.column("mid_width_ratio"), label="mid-length width")
+    ax.plot(100 * e, result.column("min_width_ratio"), label="narrowest width")
+    ax.set_xlabel("elongation [%]")
+    ax.set_ylabel("width / initial width")
+    ax.set_title("lateral shrinkage", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+
+
+def format_summary(summary: dict) -> str:
+    """A few lines for the terminal."""
+    def pct(v):
+        return "-" if v is None else f"{100 * v:.1f}%"
+
+    fb = summary.get("first_break_position")
+    lines = [
+        f"status: {summary['status']} ({summary['message']})",
+        f"initial stiffness {summary['initial_stiffness_N_per_m']:.4g} N/m "
+        f"(static solve of this lattice: {_fmt(summary['predicted_initial_stiffness_N_per_m']['static_solve_clamped'])} N/m)",
+        f"peak force {summary['peak_force_N']:.4g} N at {1e3 * summary['displacement_at_peak_m']:.3g} mm",
+        f"elongation at first break {pct(summary['elongation_at_first_break'])}, at separation {pct(summary['elongation_at_separation'])}",
+        "first break at " + ("-" if fb is None else f"{fb['along']:.2f} along (0 = fixed clamp), {fb['across']:.2f} across"),
+        f"narrowest width at peak: {_fmt(summary['min_width_ratio_at_peak'])} of initial",
+        f"{summary['steps']} steps in {summary['wall_time_s']:.1f} s = {_fmt(summary['steps_per_second'])} steps/s on {summary['device']}",
+        f"quasi-static: {summary['quasi_static']['quasi_static']} "
+        f"(KE/EE mean {_fmt(summary['quasi_static'].get('kinetic_to_elastic_mean'))}, "
+        f"clamp force mismatch mean {_fmt(summary['quasi_static'].get('clamp_force_mismatch_mean'))})",
+    ]
+    return "\n".join(lines)
+
+
+def _fmt(v) -> str:
+    return "-" if v is None else f"{v:.4g}"
+
+
+__all__ = ["TENSILE_FLAGS", "TensileConfig", "TensileSetup", "build", "format_summary", "run"]
