@@ -82,7 +82,9 @@ def add_film_arguments(parser: argparse.ArgumentParser, protocol_flags=()) -> No
     parser.add_argument("--reference", metavar="CSV", help="measured curve (displacement_m or displacement_mm, force_N) to overlay")
     parser.add_argument("--no-usd", action="store_true", help="do not write the USD file")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
-    parser.add_argument("--compression", action="store_true", default=None, help="bonds also carry compression (YADE PFacet bond)")
+    comp = parser.add_mutually_exclusive_group()
+    comp.add_argument("--compression", action="store_true", default=None, help="bonds also carry compression (YADE PFacet bond)")
+    comp.add_argument("--tension-only", action="store_true", default=None, help="bonds carry tension only (the paper's law)")
     group = parser.add_argument_group("protocol")
     for flag, key, typ, factor, help_ in protocol_flags:
         group.add_argument(flag, dest=key, type=typ, default=None, help=help_)
@@ -101,6 +103,8 @@ def config_from_args(cls: type[FilmRunConfig], args, protocol_flags=()) -> FilmR
             overrides[key] = value * factor if factor not in (None, 1.0) else value
     if args.compression:
         overrides["compression"] = True
+    if getattr(args, "tension_only", None):
+        overrides["compression"] = False
     if not overrides:
         return base
     merged = {**dataclasses.asdict(base), **overrides}

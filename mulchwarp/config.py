@@ -52,7 +52,7 @@ STIFFNESS_CALIBRATIONS = ("paper", "lattice")
 
 # Default bond strength: chosen so the default (paper) tensile strip separates near the
 # paper's 200 % elongation; see docs/tensile.md for the sweep that fixed it.
-DEFAULT_TENSILE_STRENGTH_PA = 9.0e6
+DEFAULT_TENSILE_STRENGTH_PA = 9.9e6
 
 
 @dataclasses.dataclass(frozen=True)

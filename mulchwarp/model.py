@@ -165,7 +165,7 @@ class Model:
         Semi-implicit Euler is stable for dt < 2 / omega_max. omega_max^2 is bounded by
         the Gershgorin bound of M^-1/2 K M^-1/2 with each bond's 3x3 tangent block of
         spectral norm k (true for any stretch, since F/d < k):
-        lambda_i = sum_b k_b (1/m_i + 1/sqrt(m_i m_j)), over the nodes' free bonds.
+        lambda_i = sum_b k_b (1/m_i + [j not locked] / sqrt(m_i m_j)) over the bonds b = (i, j).
         A Maxwell arm adds its stiffness; a Kelvin-Voigt dashpot shortens the step by the
         factor sqrt(1 + zeta^2) - zeta of the most damped mode.
         """
@@ -174,11 +174,11 @@ class Model:
             k = k * (1.0 + float(self.bond_law.maxwell_stiffness_N_m) / float(self.bond_law.stiffness_N_m))
         m = self.node_mass_np
         i, j = self.film.bond_nodes[:, 0], self.film.bond_nodes[:, 1]
-        cross = k / np.sqrt(m[i] * m[j])
-        lam = np.zeros(self.node_count)
-        np.add.at(lam, i, k / m[i] + cross)
-        np.add.at(lam, j, k / m[j] + cross)
         free = self.node_dof_locked_np != 0b111
+        cross = k / np.sqrt(m[i] * m[j])  # off-diagonal blocks; none towards a fully locked node
+        lam = np.zeros(self.node_count)
+        np.add.at(lam, i, k / m[i] + cross * free[j])
+        np.add.at(lam, j, k / m[j] + cross * free[i])
         lam_max = float(lam[free].max()) if free.any() else float(lam.max())
         dt = 2.0 / math.sqrt(lam_max)
         if isinstance(self.bond_law, ViscoelasticBond) and self.bond_law.damping_N_s_m > 0.0:

@@ -70,15 +70,18 @@ def plot_morphology(path, film, frames, title: str, view=(0, 1), strain_max=None
     if not frames:
         return
     a, b = view
-    fig, axes = plt.subplots(1, len(frames), figsize=(2.6 * len(frames) + 1.2, 5.0), squeeze=False)
-    axes = axes[0]
+    lo = np.min([f.node_pos_m.min(axis=0) for f in frames], axis=0)
+    hi = np.max([f.node_pos_m.max(axis=0) for f in frames], axis=0)
+    aspect = (hi[b] - lo[b] + 2e-3) / max(hi[a] - lo[a] + 2e-3, 1e-9)
+    panel_w = 7.5
+    panel_h = float(np.clip(panel_w * aspect, 0.9, 6.0))
+    fig, axes = plt.subplots(len(frames), 1, figsize=(panel_w + 1.5, panel_h * len(frames) + 0.9), squeeze=False)
+    axes = axes[:, 0]
     smax = strain_max
     if smax is None:
         vals = [f.bond_strain[f.bond_intact] for f in frames if f.bond_intact.any()]
         smax = float(max(np.percentile(v, 99) for v in vals)) if vals else 1.0
         smax = max(smax, 1e-3)
-    lo = np.min([f.node_pos_m.min(axis=0) for f in frames], axis=0)
-    hi = np.max([f.node_pos_m.max(axis=0) for f in frames], axis=0)
     lc = None
     for ax, f in zip(axes, frames):
         seg = f.node_pos_m[film.bond_nodes[f.bond_intact]][:, :, [a, b]] * 1e3
@@ -90,9 +93,9 @@ def plot_morphology(path, film, frames, title: str, view=(0, 1), strain_max=None
         ax.set_ylim(lo[b] * 1e3 - 1, hi[b] * 1e3 + 1)
         ax.set_aspect("equal")
         ax.set_title(f.label or f"elongation {100 * f.elongation:.0f}%", fontsize=8)
-        ax.set_xlabel("xyz"[a] + " [mm]", fontsize=8)
+        ax.set_ylabel("xyz"[b] + " [mm]", fontsize=8)
         ax.tick_params(labelsize=7)
-    axes[0].set_ylabel("xyz"[b] + " [mm]", fontsize=8)
+    axes[-1].set_xlabel("xyz"[a] + " [mm]", fontsize=8)
     fig.suptitle(title, fontsize=10)
     if lc is not None:
         cb = fig.colorbar(lc, ax=list(axes), shrink=0.8)

@@ -367,3 +367,26 @@ def compare_reference(reference_csv, displacement_m: np.ndarray, force_N: np.nda
         out["rms_force_error_N"] = float(np.sqrt(np.mean(diff**2)))
         out["common_displacement_range_m"] = [float(lo), float(hi)]
     return out, (rd, rf)
+
+
+def common_summary(result: ProtocolResult, model: Model, peak_force_N: float, resolved: dict, out: Path) -> dict:
+    """Summary fields every protocol reports: status, bond law, speed, device, quasi-static indicators, inputs."""
+    import platform
+
+    qs = quasi_static_indicators(result, peak_force_N)
+    for w in qs["warnings"]:
+        log.warning("%s", w)
+    return {
+        "status": result.status,
+        "message": result.message,
+        "bond_law": {**model.bond_law.parameters(), "compression": model.compression},
+        "steps": result.steps,
+        "wall_time_s": result.wall_s,
+        "steps_per_second": result.steps / result.wall_s if result.wall_s > 0 else None,
+        "node_steps_per_second": result.steps * model.node_count / result.wall_s if result.wall_s > 0 else None,
+        "device": str(model.device),
+        "machine": f"{platform.machine()} {platform.processor() or ''} ({os.cpu_count()} cores)".strip(),
+        "quasi_static": qs,
+        "inputs": resolved,
+        "run_folder": str(out),
+    }

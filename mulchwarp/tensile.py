@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import platform
 from pathlib import Path
 
 import numpy as np
@@ -26,9 +25,9 @@ from .model import ModelBuilder
 from .outputs import new_run_dir, pick_frames, plot_curve, plot_morphology
 from .protocol import (
     ProtocolSpec,
+    common_summary,
     compare_reference,
     initial_stiffness,
-    quasi_static_indicators,
     run_protocol,
     write_json_atomic,
 )
@@ -191,12 +190,8 @@ def summarize(setup: TensileSetup, result, resolved: dict, reference, out: Path)
     if result.frames:
         last = result.frames[-1]
         final_strain = float(np.mean(last.bond_strain[last.bond_intact])) if last.bond_intact.any() else None
-    qs = quasi_static_indicators(result, peak)
-    for w in qs["warnings"]:
-        log.warning("%s", w)
     summary = {
-        "status": result.status,
-        "message": result.message,
+        **common_summary(result, model, peak, resolved, out),
         "initial_stiffness_N_per_m": k0,
         "predicted_initial_stiffness_N_per_m": {
             "static_solve_clamped": static,
@@ -213,15 +208,6 @@ def summarize(setup: TensileSetup, result, resolved: dict, reference, out: Path)
         "min_width_ratio_at_peak": float(result.column("min_width_ratio")[ipk]) if f.size else None,
         "mid_width_ratio_at_peak": float(result.column("mid_width_ratio")[ipk]) if f.size else None,
         "final_mean_bond_strain": final_strain,
-        "bond_law": {**model.bond_law.parameters(), "compression": model.compression},
-        "steps": result.steps,
-        "wall_time_s": result.wall_s,
-        "steps_per_second": result.steps / result.wall_s if result.wall_s > 0 else None,
-        "device": str(model.device),
-        "machine": platform.processor() or platform.machine(),
-        "quasi_static": qs,
-        "inputs": resolved,
-        "run_folder": str(out),
     }
     if reference is not None:
         cmp, _ = compare_reference(reference, d, f, cfg.length_m, result.separation_elongation)

@@ -1,0 +1,261 @@
+"""The paper's virtual trouser tear test (section 6.2; GB/T 16578-2008, like ISO 6383-1).
+
+Specimen (GB/T 16578.1 / ISO 6383-1 trouser): L = 150 mm along x, W = 50 mm
+along y, a slit along the middle of the width (y = W/2) from the short end
+x = 0 to x = 75 mm. The slit really separates the legs: the nodes on it are
+split, no bond crosses it. Each leg is clamped over 30 mm at its end
+(0 <= x <= 30 mm, all DOFs); the upper leg (y > W/2) moves along +z and the
+lower leg along -z, each at half the standard separation speed (200 mm/min in
+all, times the speed-up), so the clamps separate at 200 mm/min like the grips
+of the test machine and the legs fold out of the plane as in the real test. The
+rest of the film is free in 3D, gravity off.
+
+Elongation = clamp separation / slit length (75 mm). The torn length is how
+far beyond the slit tip the farthest broken bond lies (along x).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from .cliargs import POS
+from .config import FilmRunConfig
+from .errors import InputError, require_finite_positive
+from .film import rectangle_film
+from .model import ModelBuilder
+from .outputs import new_run_dir, pick_frames, plot_curve, plot_morphology
+from .protocol import ProtocolSpec, common_summary, compare_reference, run_protocol, write_json_atomic
+from .solver import Solver
+
+log = logging.getLogger(__name__)
+
+STANDARD_SPEED_M_S = 200e-3 / 60.0  # GB/T 16578: 200 mm/min grip separation
+
+
+@dataclasses.dataclass(frozen=True)
+class TearConfig(FilmRunConfig):
+    """Trouser tear inputs (SI); defaults: ISO 6383-1 specimen, paper's film, tension-only bonds."""
+
+    width_m: float = 0.05
+    length_m: float = 0.15
+    slit_length_m: float = 0.075
+    clamp_length_m: float = 0.03
+    pull_speed_m_s: float = STANDARD_SPEED_M_S
+    max_elongation: float = 5.0
+    # Evidence (docs/tear.md): bonds that carry compression tear along the slit line;
+    # tension-only bonds turn the crack away from it. The real film tears along the slit.
+    compression: bool = True
+
+    def __post_init__(self):
+        super().__post_init__()
+        require_finite_positive("width_m", self.width_m, "m")
+        require_finite_positive("length_m", self.length_m, "m")
+        require_finite_positive("slit_length_m", self.slit_length_m, "m")
+        require_finite_positive("clamp_length_m", self.clamp_length_m, "m")
+        require_finite_positive("pull_speed_m_s", self.pull_speed_m_s, "m/s")
+        require_finite_positive("max_elongation", self.max_elongation)
+        if self.slit_length_m >= self.length_m:
+            raise InputError(f"slit_length_m must be < length_m = {self.length_m:g} m, got {self.slit_length_m:g}")
+        if self.clamp_length_m >= self.slit_length_m:
+            raise InputError(f"clamp_length_m must be < slit_length_m = {self.slit_length_m:g} m, got {self.clamp_length_m:g}")
+        cells = self.width_m / self.spacing_m
+        if abs(cells / 2 - round(cells / 2)) > 1e-9:
+            raise InputError(f"width_m / spacing_m must be an even number of cells so the slit lies on a grid line, got {cells:g}")
+
+
+TEAR_FLAGS = (
+    ("--width-mm", "width_m", POS, 1e-3, "specimen width W [mm] (default 50)"),
+    ("--length-mm", "length_m", POS, 1e-3, "specimen length L [mm] (default 150)"),
+    ("--slit-mm", "slit_length_m", POS, 1e-3, "slit length [mm] (default 75)"),
+    ("--clamp-mm", "clamp_length_m", POS, 1e-3, "clamped length of each leg [mm] (default 30)"),
+    ("--speed-mm-min", "pull_speed_m_s", POS, 1e-3 / 60.0, "grip separation speed [mm/min] (default 200), before --speedup"),
+    ("--max-elongation", "max_elongation", POS, 1.0, "stop at this clamp separation / slit length (default 5)"),
+)
+
+
+@dataclasses.dataclass
+class TearSetup:
+    config: TearConfig
+    film: object
+    model: object
+    solver: Solver
+    control: object
+    spec: ProtocolSpec
+
+
+def build(config: TearConfig | None = None) -> TearSetup:
+    """Build the slit specimen, the leg clamps, model, solver and protocol spec (nothing runs)."""
+    cfg = config or TearConfig()
+    y_slit = 0.5 * cfg.width_m
+    film = rectangle_film(cfg.width_m, cfg.length_m, cfg.spacing_m, cfg.topology).cut((0.0, y_slit), (cfg.slit_length_m, y_slit))
+    builder = ModelBuilder(film, cfg.material(), cfg.make_bond_law(cfg.width_m), mass_scale=cfg.mass_scale)
+    builder.anisotropy = cfg.anisotropy()
+    builder.strength_scatter = cfg.strength_scatter()
+    upper, lower = leg_nodes(film, cfg)
+    builder.add_clamp("upper_leg", upper, "xyz")
+    builder.add_clamp("lower_leg", lower, "xyz")
+    model = builder.finalize(cfg.device)
+    solver = Solver(model, damping=cfg.damping)
+    dt = cfg.dt_s if cfg.dt_s is not None else cfg.dt_safety * solver.stable_dt_s
+    model.check_time_step(dt)
+    v = 0.5 * cfg.pull_speed_m_s * cfg.speedup
+    tracker = TearTracker(film, cfg)
+    spec = ProtocolSpec(
+        name="tear",
+        model=model,
+        solver=solver,
+        control=model.control(),
+        pull_clamp="upper_leg",
+        anchor_clamp="lower_leg",
+        clamp_velocity_m_s={"upper_leg": (0.0, 0.0, v), "lower_leg": (0.0, 0.0, -v)},
+        gauge_length_m=cfg.slit_length_m,
+        dt_s=dt,
+        max_elongation=cfg.max_elongation,
+        frame_count=cfg.frames,
+        usd_every=cfg.usd_every,
+        columns={"torn_length_m": tracker.torn_length, "tear_deviation_m": tracker.deviation},
+        record_fixed_clamp_force=True,
+    )
+    return TearSetup(cfg, film, model, solver, spec.control, spec)
+
+
+def leg_nodes(film, cfg: TearConfig):
+    """Clamped nodes of the upper (y > W/2) and lower (y < W/2) leg: 0 <= x <= clamp length."""
+    y_slit = 0.5 * cfg.width_m
+    tol = 1e-6 * cfg.spacing_m
+    # Split slit nodes coincide: assign each node on the slit line by the facets that use it.
+    side = np.zeros(film.node_count)
+    centroid_y = film.node_pos_m[film.facet_nodes, 1].mean(axis=1)
+    np.add.at(side, film.facet_nodes.ravel(), np.repeat(np.sign(centroid_y - y_slit), 3))
+    y = film.node_pos_m[:, 1]
+    up = (y > y_slit + tol) | ((np.abs(y - y_slit) <= tol) & (side > 0))
+    in_clamp = film.node_pos_m[:, 0] <= cfg.clamp_length_m + tol
+    return np.flatnonzero(in_clamp & up), np.flatnonzero(in_clamp & ~up)
+
+
+class TearTracker:
+    """Torn length beyond the slit tip and lateral deviation of the tear path (rest coordinates)."""
+
+    def __init__(self, film, cfg: TearConfig):
+        mid = film.node_pos_m[film.bond_nodes].mean(axis=1)
+        self.x_beyond = mid[:, 0] - cfg.slit_length_m
+        self.dy = np.abs(mid[:, 1] - 0.5 * cfg.width_m)
+
+    def torn_length(self, ctx) -> float:
+        broken = ~ctx.bond_intact
+        return float(max(0.0, self.x_beyond[broken].max())) if broken.any() else 0.0
+
+    def deviation(self, ctx) -> float:
+        broken = ~ctx.bond_intact
+        return float(self.dy[broken].max()) if broken.any() else 0.0
+
+
+def run(config: TearConfig | None = None, out_dir=None, reference=None, write_usd: bool = True, progress=None) -> dict:
+    """Run the trouser tear test, write the run folder, return the summary dict."""
+    cfg = config or TearConfig()
+    setup = build(cfg)
+    if reference is not None and not Path(reference).exists():
+        raise InputError(f"reference file {str(reference)!r} does not exist")
+    out = Path(out_dir) if out_dir is not None else new_run_dir("tear")
+    out.mkdir(parents=True, exist_ok=True)
+    resolved = {
+        "protocol": "trouser tear (GB/T 16578-2008 / ISO 6383-1, paper section 6.2)",
+        "config": dataclasses.asdict(cfg),
+        "bond_law": setup.model.bond_law.parameters(),
+        "dt_s": setup.spec.dt_s,
+        "stable_dt_s": setup.solver.stable_dt_s,
+        "node_count": setup.model.node_count,
+        "bond_count": setup.model.bond_count,
+    }
+    write_json_atomic(out / "config.resolved.json", resolved)
+    usd_path = out / "tear.usdc" if write_usd else None
+    result = run_protocol(setup.spec, out, usd_path=usd_path, usd_metadata={"protocol": "tear", "inputs": resolved}, progress=progress)
+    summary = summarize(setup, result, resolved, reference, out)
+    write_json_atomic(out / "summary.json", summary)
+    write_pictures(setup, result, summary, out)
+    return summary
+
+
+def count_force_drops(force_N: np.ndarray, rel_drop: float = 0.05) -> int:
+    """Saw-tooth teeth: falls of more than ``rel_drop`` x peak from a running local maximum."""
+    if force_N.size < 2:
+        return 0
+    thr = rel_drop * float(force_N.max())
+    drops, top = 0, force_N[0]
+    for f in force_N[1:]:
+        if f > top:
+            top = f
+        elif top - f > thr:
+            drops += 1
+            top = f
+    return drops
+
+
+def summarize(setup: TearSetup, result, resolved: dict, reference, out: Path) -> dict:
+    cfg = setup.config
+    d, f, e = result.column("displacement_m"), result.column("force_N"), result.column("elongation")
+    torn = result.column("torn_length_m")
+    peak = float(f.max()) if f.size else 0.0
+    remaining = cfg.length_m - cfg.slit_length_m
+    # Tearing phase as the standard's mean: the tear front between 20% and 80% of the unslit length.
+    phase = (torn >= 0.2 * remaining) & (torn <= 0.8 * remaining)
+    complete = torn >= remaining - 1.5 * cfg.spacing_m
+    tear_elong = float(e[np.argmax(complete)]) if complete.any() else result.separation_elongation
+    summary = {
+        **common_summary(result, setup.model, peak, resolved, out),
+        "peak_tear_force_N": peak,
+        "mean_tear_force_N": float(f[phase].mean()) if phase.any() else None,
+        "tearing_phase_displacement_m": [float(d[phase].min()), float(d[phase].max())] if phase.any() else None,
+        "tear_elongation": tear_elong,
+        "elongation_at_separation": result.separation_elongation,
+        "force_drops": count_force_drops(f[torn > 0]) if (torn > 0).any() else 0,
+        "final_torn_length_m": float(torn[-1]) if torn.size else 0.0,
+        "unslit_length_m": remaining,
+        "max_tear_deviation_m": float(result.column("tear_deviation_m").max()) if f.size else 0.0,
+        "torn_length_vs_displacement": {"displacement_m": d[:: max(1, d.size // 50)].tolist(), "torn_length_m": torn[:: max(1, d.size // 50)].tolist()},
+        "first_break": result.first_break,
+    }
+    if reference is not None:
+        cmp, _ = compare_reference(reference, d, f, cfg.slit_length_m, tear_elong)
+        summary["reference"] = cmp
+    return summary
+
+
+def write_pictures(setup: TearSetup, result, summary: dict, out: Path) -> None:
+    d, f = result.column("displacement_m"), result.column("force_N")
+    if not f.size:
+        return
+    ann = [(f"peak {summary['peak_tear_force_N']:.3g} N", float(d[np.argmax(f)]), summary["peak_tear_force_N"])]
+    ref = None
+    if "reference" in summary:
+        _, ref = compare_reference(summary["reference"]["file"], d, f, setup.config.slit_length_m, None)
+    law = summary["bond_law"]
+    title = f"virtual trouser tear: {law['name']} bonds, {'with' if law['compression'] else 'no'} compression"
+    plot_curve(out / "curve.png", d, f, title, ann, ref, ylabel="tear force [N]")
+    if result.frames:
+        last = result.frames[-1].elongation
+        targets = [0.0, 0.33 * last, 0.66 * last, last]
+        labels = [f"separation {100 * t:.0f}%" for t in targets]
+        frames = pick_frames(result.frames, targets, labels)
+        plot_morphology(out / "morphology.png", setup.film, frames, title + " (rest x-y view of broken bonds)", view=(0, 1))
+        plot_morphology(out / "morphology_side.png", setup.film, frames, title + " (x-z view)", view=(0, 2))
+
+
+def format_summary(summary: dict) -> str:
+    def f(v, scale=1.0, unit=""):
+        return "-" if v is None else f"{v * scale:.4g}{unit}"
+
+    return "\n".join(
+        [
+            f"status: {summary['status']} ({summary['message']})",
+            f"peak tear force {f(summary['peak_tear_force_N'], unit=' N')}, mean over the tearing phase {f(summary['mean_tear_force_N'], unit=' N')}",
+            f"tear elongation {f(summary['tear_elongation'], 100, '%')} (paper: virtual 230.8%, real 217.7%)",
+            f"saw-tooth force drops: {summary['force_drops']}; torn {f(summary['final_torn_length_m'], 1e3, ' mm')} of {f(summary['unslit_length_m'], 1e3, ' mm')}",
+            f"max deviation of the tear path from the slit line: {f(summary['max_tear_deviation_m'], 1e3, ' mm')}",
+            f"{summary['steps']} steps in {summary['wall_time_s']:.1f} s = {f(summary['steps_per_second'])} steps/s on {summary['device']}",
+        ]
+    )

@@ -1,0 +1,237 @@
+"""Solver-level physics: invariants, determinism, energy, stability limit, small-strain stiffness."""
+
+import math
+
+import numpy as np
+import pytest
+import warp as wp
+from scipy.sparse import coo_matrix
+from scipy.sparse.linalg import spsolve
+
+import mulchwarp as mw
+
+
+def _pull(model, speed_m_s, steps, damping=0.2, dt=None, every=None):
+    solver = mw.Solver(model, damping=damping)
+    state, control = model.state(), model.control()
+    control.set_clamp_velocity("moving", (speed_m_s, 0.0, 0.0))
+    dt = dt or 0.9 * solver.stable_dt_s
+    rows = []
+    every = every or steps
+    for _ in range(steps // every):
+        solver.advance(state, control, dt, every)
+        m = solver.measure(state)
+        rows.append((m.time_s * speed_m_s, m.clamp_force_N["moving"][0], m.clamp_force_N["fixed"][0]))
+    return solver, state, np.array(rows), dt
+
+
+def test_fixed_nodes_do_not_move_by_one_bit(make_strip):
+    """Nodes of the fixed clamp keep their coordinates bit for bit through a loaded, breaking run."""
+    model = make_strip(break_force=0.004)
+    solver, state, _, _ = _pull(model, 0.5, 4000)
+    fixed = model.clamp_nodes["fixed"]
+    assert (state.bond_broken_step.numpy() >= 0).any()
+    assert np.array_equal(state.node_pos.numpy()[fixed], model.film.node_pos_m[fixed])
+
+
+def test_prescribed_clamp_lands_where_v_n_dt_says(make_strip):
+    """After N steps the moving clamp is at X0 + v N dt (float64 state: no drift from round-off)."""
+    model = make_strip(length_m=0.06)
+    v, n = 2e-3, 3001  # slow clamp far from the origin: the float32 failure case
+    solver, state, _, dt = _pull(model, v, n)
+    moving = model.clamp_nodes["moving"]
+    x = state.node_pos.numpy()[moving, 0]
+    np.testing.assert_allclose(x, model.film.node_pos_m[moving, 0] + v * n * dt, rtol=1e-13)
+    np.testing.assert_allclose(state.time_s, n * dt, rtol=1e-12)
+
+
+def test_failure_mask_never_recovers(make_strip):
+    """Once a bond breaks it stays broken with the same step, even after the strip is unloaded."""
+    model = make_strip(break_force=0.01)
+    solver = mw.Solver(model, damping=0.3)
+    state, control = model.state(), model.control()
+    dt = 0.9 * solver.stable_dt_s
+    control.set_clamp_velocity("moving", (0.5, 0.0, 0.0))
+    history = []
+    for _ in range(30):
+        solver.advance(state, control, dt, 200)
+        history.append(state.bond_broken_step.numpy().copy())
+    control.set_clamp_velocity("moving", (-0.5, 0.0, 0.0))  # unload
+    for _ in range(30):
+        solver.advance(state, control, dt, 200)
+        history.append(state.bond_broken_step.numpy().copy())
+    assert (history[-1] >= 0).sum() > 0
+    for prev, cur in zip(history, history[1:]):
+        was = prev >= 0
+        assert np.all(cur[was] == prev[was])
+
+
+def test_two_cpu_runs_are_bit_identical(make_strip):
+    """Same inputs on CPU: positions, velocities and failure masks identical bit for bit."""
+    out = []
+    for _ in range(2):
+        model = make_strip(break_force=0.006)
+        _, state, rows, _ = _pull(model, 0.5, 3000, every=500)
+        out.append((state.node_pos.numpy(), state.node_vel.numpy(), state.bond_broken_step.numpy(), rows))
+    for a, b in zip(*out):
+        assert np.array_equal(a, b)
+
+
+def _two_node_model(k=10.0, compression=True):
+    import trimesh
+
+    # Two nodes bonded along x; a third far node closes a facet for mass, locked in place.
+    mesh = trimesh.Trimesh(vertices=[[0, 0, 0], [1e-3, 0, 0], [0.5e-3, 1e-3, 0]], faces=[[0, 1, 2]], process=False)
+    film = mw.film_from_mesh(mesh)
+    b = mw.ModelBuilder(film, mw.FilmMaterial(), mw.ElasticBond(k, math.inf, compression))
+    b.add_clamp("anchor", [2])
+    model = b.finalize("cpu")
+    return model
+
+
+def test_undamped_spring_conserves_energy():
+    """An undamped bonded pair oscillating over many periods keeps KE + EE within 1%."""
+    model = _two_node_model()
+    solver = mw.Solver(model, damping=0.0)
+    state, control = model.state(), model.control()
+    p = model.film.node_pos_m.copy()
+    p[1, 0] += 2e-5  # stretch the x bond by 2%
+    state.node_pos.assign(p)
+    dt = 0.005 * solver.stable_dt_s  # symplectic Euler's bounded energy wobble ~ omega dt / 2 = 0.5%
+    e0 = solver.measure(state)
+    energies = []
+    for _ in range(800):
+        solver.advance(state, control, dt, 50)
+        m = solver.measure(state)
+        energies.append(m.kinetic_energy_J + m.elastic_energy_J)
+    total0 = e0.kinetic_energy_J + e0.elastic_energy_J
+    periods = 800 * 50 * dt / (2 * math.pi / math.sqrt(2 * 10.0 / model.node_mass_np.max()))
+    assert periods > 20
+    energies = np.array(energies)
+    assert np.max(np.abs(energies - total0)) / total0 < 0.01
+    drift = abs(energies[-100:].mean() - energies[:100].mean()) / total0
+    assert drift < 0.002
+
+
+def test_stable_limit_is_safe_tight_and_enforced(make_strip):
+    """The reported dt limit is below the exact 2/omega_max (eigen solve) but within 1.6x of it; above it is refused."""
+    model = make_strip(compression=True)
+    limit = model.stable_time_step()
+    with pytest.raises(mw.InputError, match="dt_s"):
+        model.check_time_step(1.01 * limit)
+    model.check_time_step(0.99 * limit)
+    # Exact omega_max of the free in-plane DOFs: K from the bonds, M lumped.
+    film = model.film
+    P, B, n = film.node_pos_m[:, :2], film.bond_nodes, film.node_count
+    K = np.zeros((2 * n, 2 * n))
+    for i, j in B:
+        e = (P[j] - P[i]) / np.linalg.norm(P[j] - P[i])
+        ke = 43.3 * np.outer(e, e)
+        for p, q, sgn in ((i, i, 1), (j, j, 1), (i, j, -1), (j, i, -1)):
+            K[2 * p : 2 * p + 2, 2 * q : 2 * q + 2] += sgn * ke
+    free = np.repeat(model.node_dof_locked_np == 0, 2)
+    minv = np.repeat(1.0 / np.sqrt(model.node_mass_np), 2)
+    A = (minv[:, None] * K * minv[None, :])[free][:, free]
+    exact = 2.0 / np.sqrt(np.linalg.eigvalsh(A).max())
+    assert limit <= exact < 1.6 * limit
+
+    def amplitude(dt):
+        solver = mw.Solver(model, damping=0.0)
+        state, control = model.state(), model.control()
+        rng = np.random.default_rng(0)
+        p = film.node_pos_m + rng.normal(scale=1e-8, size=(n, 3)) * (model.node_dof_locked_np == 0)[:, None]
+        p[:, 2] = 0.0
+        state.node_pos.assign(p)
+        solver.advance(state, control, dt, 2000)
+        return np.abs(state.node_pos.numpy() - film.node_pos_m).max()
+
+    assert amplitude(0.99 * exact) < 1e-6
+    grown = amplitude(1.05 * exact)
+    assert not np.isfinite(grown) or grown > 1e-3
+
+
+def test_divergence_is_detected_with_step(make_strip):
+    """A run far above the stable step stops with a DivergenceError that names the step."""
+    model = make_strip()
+    solver = mw.Solver(model, damping=0.0)
+    state, control = model.state(), model.control()
+    control.set_clamp_velocity("moving", (0.5, 0.0, 0.0))
+    with pytest.raises(mw.DivergenceError, match="diverged") as info:
+        for _ in range(100):
+            solver.advance(state, control, 5.0 * solver.stable_dt_s, 100)
+            solver.measure(state)
+    assert info.value.step > 0
+
+
+def _static_stiffness(film, k, fixed, moving):
+    """Independent static solve: 2D truss stiffness, clamps fixed in-plane, unit pull along x."""
+    P, B = film.node_pos_m[:, :2], film.bond_nodes
+    n = len(P)
+    rows, cols, vals = [], [], []
+    for b, (i, j) in enumerate(B):
+        e = P[j] - P[i]
+        e = e / np.linalg.norm(e)
+        ke = k * np.outer(e, e)
+        for p, q, s in ((i, i, 1), (j, j, 1), (i, j, -1), (j, i, -1)):
+            for a in range(2):
+                for c in range(2):
+                    rows.append(2 * p + a)
+                    cols.append(2 * q + c)
+                    vals.append(s * ke[a, c])
+    K = coo_matrix((vals, (rows, cols)), shape=(2 * n, 2 * n)).tocsr()
+    u = np.zeros(2 * n)
+    pres = np.zeros(2 * n, bool)
+    for nodes in (fixed, moving):
+        pres[2 * nodes] = pres[2 * nodes + 1] = True
+    u[2 * moving] = 1.0
+    free = ~pres
+    u[free] = spsolve(K[free][:, free].tocsc(), -K[free][:, pres] @ u[pres])
+    return (K @ u)[2 * moving].sum()
+
+
+@pytest.mark.parametrize("topology", ["symmetric", "asymmetric"])
+def test_small_strain_stiffness_matches_static_solve(make_strip, topology):
+    """Paper strip (20 x 60 mm, u = 1 mm, k = 43.3 N/m), compression bonds: slow pull slope = static solve within 1%."""
+    model = make_strip(width_m=0.02, length_m=0.06, topology=topology, compression=True)
+    v = 0.01
+    _, _, rows, dt = _pull(model, v, 8000, damping=0.3, every=400)
+    half = rows[len(rows) // 2 :]
+    slope = np.polyfit(half[:, 0], half[:, 1], 1)[0]
+    static = _static_stiffness(model.film, 43.3, model.clamp_nodes["fixed"], model.clamp_nodes["moving"])
+    assert rows[-1, 0] / 0.06 < 0.01  # small strain
+    assert abs(slope / static - 1.0) < 0.01
+    # forces balance between the clamps in the quasi-static pull (on average over the elastic waves)
+    np.testing.assert_allclose(half[:, 1].mean(), -half[:, 2].mean(), rtol=0.01)
+
+
+def test_tension_only_strip_is_softer_and_narrows(make_strip):
+    """Tension-only bonds: the same strip is softer (transverse bonds slack) and narrows more than with compression."""
+    res = {}
+    for comp in (True, False):
+        model = make_strip(width_m=0.02, length_m=0.06, compression=comp)
+        _, state, rows, _ = _pull(model, 0.01, 8000, damping=0.3, every=400)
+        half = rows[len(rows) // 2 :]
+        mid = model.film.nodes_in_box(lo=(0.03, None, None), hi=(0.03, None, None))
+        y = state.node_pos.numpy()[mid, 1]
+        res[comp] = (np.polyfit(half[:, 0], half[:, 1], 1)[0], (y.max() - y.min()) / 0.02)
+    assert res[False][0] < 0.9 * res[True][0]
+    assert res[False][1] < res[True][1]
+    # free-edge predictions bracket the clamped measurements from below
+    assert res[True][0] > mw.strip_stiffness(43.3, 1e-3, 0.02, 0.06, "symmetric", True)
+    assert res[False][0] > mw.strip_stiffness(43.3, 1e-3, 0.02, 0.06, "symmetric", False)
+
+
+def test_measure_clamp_forces_balance_and_energy(make_strip):
+    """In a static stretched state the clamp forces are equal and opposite and EE = 0.5 sum k s^2."""
+    model = make_strip(compression=True)
+    solver = mw.Solver(model)
+    state = model.state()
+    p = model.film.node_pos_m.copy()
+    p[:, 0] *= 1.01
+    state.node_pos.assign(p)
+    m = solver.measure(state)
+    np.testing.assert_allclose(m.clamp_force_N["fixed"], -m.clamp_force_N["moving"], atol=1e-12)
+    s = model.film.bond_length_m * 0.0
+    d = p[model.film.bond_nodes[:, 1]] - p[model.film.bond_nodes[:, 0]]
+    s = np.linalg.norm(d, axis=1) - model.film.bond_length_m
+    np.testing.assert_allclose(m.elastic_energy_J, 0.5 * np.sum(43.3 * s * s), rtol=1e-10)

@@ -1,0 +1,182 @@
+"""Kernels against NumPy references on seeded random inputs, and their exact invariants."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from mulchwarp import kernels
+
+
+def _random_bonds(rng, n_nodes=40, n_bonds=120):
+    pos = rng.uniform(-1e-3, 1e-3, (n_nodes, 3))
+    i = rng.integers(0, n_nodes, n_bonds)
+    j = (i + rng.integers(1, n_nodes, n_bonds)) % n_nodes
+    bonds = np.stack([i, j], 1).astype(np.int32)
+    length = np.linalg.norm(pos[j] - pos[i], axis=1)
+    rest = length * rng.uniform(0.8, 1.2, n_bonds)  # about half stretched, half compressed
+    k = rng.uniform(10.0, 60.0, n_bonds)
+    fmax = np.full(n_bonds, np.inf)
+    broken = np.where(rng.uniform(size=n_bonds) < 0.2, 3, -1).astype(np.int32)
+    return pos, bonds, rest, k, fmax, broken
+
+
+def _launch_elastic(pos, bonds, rest, k, fmax, broken, compression, step=7, mode=1):
+    d = "cpu"
+    n, b = pos.shape[0], bonds.shape[0]
+    out_broken = wp.zeros(b, dtype=wp.int32, device=d)
+    out_ff = wp.zeros(b, dtype=wp.float64, device=d)
+    force = wp.zeros(n, dtype=wp.vec3d, device=d)
+    wp.launch(
+        kernels.bond_forces_elastic,
+        dim=b,
+        inputs=[wp.array(bonds, dtype=wp.vec2i, device=d), wp.array(rest, dtype=wp.float64, device=d),
+                wp.array(k, dtype=wp.float64, device=d), wp.array(fmax, dtype=wp.float64, device=d), int(compression), mode,
+                wp.array(pos, dtype=wp.vec3d, device=d), wp.array([step], dtype=wp.int32, device=d),
+                wp.array(broken, dtype=wp.int32, device=d), wp.zeros(b, dtype=wp.float64, device=d)],
+        outputs=[out_broken, out_ff, force],
+        device=d,
+    )  # fmt: skip
+    return force.numpy(), out_broken.numpy(), out_ff.numpy()
+
+
+def _numpy_elastic(pos, bonds, rest, k, broken, compression):
+    f = np.zeros_like(pos)
+    for b, (i, j) in enumerate(bonds):
+        if broken[b] >= 0:
+            continue
+        d = pos[j] - pos[i]
+        L = np.linalg.norm(d)
+        s = L - rest[b]
+        if s <= 0 and not compression:
+            continue
+        fv = k[b] * s * d / L
+        f[i] += fv
+        f[j] -= fv
+    return f
+
+
+@pytest.mark.parametrize("compression", [False, True])
+def test_bond_forces_match_numpy(compression):
+    """The elastic bond kernel equals a NumPy loop of Eq. (1) on random bonds, both compression modes."""
+    rng = np.random.default_rng(1)
+    pos, bonds, rest, k, fmax, broken = _random_bonds(rng)
+    got, _, _ = _launch_elastic(pos, bonds, rest, k, fmax, broken, compression)
+    ref = _numpy_elastic(pos, bonds, rest, k, broken, compression)
+    np.testing.assert_allclose(got, ref, rtol=1e-6, atol=1e-12)
+
+
+def test_broken_and_compressed_bonds_give_exactly_zero_force():
+    """All bonds broken, or all compressed with tension-only bonds: every node force is exactly 0.0."""
+    rng = np.random.default_rng(2)
+    pos, bonds, rest, k, fmax, broken = _random_bonds(rng)
+    got, _, _ = _launch_elastic(pos, bonds, rest, k, fmax, np.zeros_like(broken), compression=True)
+    assert np.all(got == 0.0)
+    length = np.linalg.norm(pos[bonds[:, 1]] - pos[bonds[:, 0]], axis=1)
+    got, _, _ = _launch_elastic(pos, bonds, length * 1.01, k, fmax, np.full_like(broken, -1), compression=False)
+    assert np.all(got == 0.0)
+
+
+def test_internal_forces_sum_to_zero():
+    """Bond forces are internal: their sum over all nodes vanishes (to round-off)."""
+    rng = np.random.default_rng(3)
+    pos, bonds, rest, k, fmax, broken = _random_bonds(rng)
+    got, _, _ = _launch_elastic(pos, bonds, rest, k, fmax, broken, compression=True)
+    scale = np.abs(got).max()
+    assert scale > 0
+    np.testing.assert_allclose(got.sum(axis=0), 0.0, atol=1e-12 * scale * len(bonds))
+
+
+def test_failure_sets_mask_step_and_force():
+    """A bond above F_max breaks at the current step, records its force, contributes nothing."""
+    rng = np.random.default_rng(4)
+    pos, bonds, rest, k, _, _ = _random_bonds(rng)
+    length = np.linalg.norm(pos[bonds[:, 1]] - pos[bonds[:, 0]], axis=1)
+    rest = length * 0.9
+    force_mag = k * (length - rest)
+    fmax = force_mag * np.where(np.arange(len(bonds)) % 2 == 0, 0.5, 2.0)  # even bonds overloaded
+    intact = np.full(len(bonds), -1, dtype=np.int32)
+    got, out_broken, out_ff = _launch_elastic(pos, bonds, rest, k, fmax, intact, compression=False, step=11)
+    even = np.arange(len(bonds)) % 2 == 0
+    assert np.all(out_broken[even] == 11) and np.all(out_broken[~even] == -1)
+    np.testing.assert_allclose(out_ff[even], force_mag[even], rtol=1e-12)
+    assert np.all(out_ff[~even] == 0.0)
+    ref = _numpy_elastic(pos, bonds, rest, k, out_broken, compression=False)
+    np.testing.assert_allclose(got, ref, rtol=1e-6, atol=1e-12)
+
+
+def test_measure_mode_does_not_break_bonds():
+    """update_failure = 0 computes forces but writes no failure record."""
+    rng = np.random.default_rng(5)
+    pos, bonds, rest, k, _, _ = _random_bonds(rng)
+    fmax = np.full(len(bonds), 1e-30)
+    _, out_broken, _ = _launch_elastic(pos, bonds, rest * 0.5, k, fmax, np.full(len(bonds), -1, np.int32), False, mode=0)
+    assert np.all(out_broken == 0)  # untouched output buffer
+
+
+def _integrate_numpy(pos, vel, force, inv_mass, locked, drive, damping, dt, gravity):
+    pos, vel = pos.copy(), vel.copy()
+    for i in range(pos.shape[0]):
+        for a in range(3):
+            if (locked[i] >> a) & 1:
+                vel[i, a] = drive[i, a]
+                pos[i, a] += dt * drive[i, a]
+            else:
+                f = force[i, a] + gravity[a] / inv_mass[i]
+                if vel[i, a] != 0:
+                    f -= damping * abs(f) * np.sign(vel[i, a])
+                vel[i, a] += dt * f * inv_mass[i]
+                pos[i, a] += dt * vel[i, a]
+    return pos, vel
+
+
+def test_integrate_matches_numpy_and_clears_forces():
+    """Semi-implicit Euler with Cundall damping and DOF masks equals a NumPy loop; forces are cleared."""
+    rng = np.random.default_rng(6)
+    n, d = 64, "cpu"
+    pos = rng.normal(size=(n, 3)) * 1e-2
+    vel = rng.normal(size=(n, 3)) * 1e-2
+    vel[::5] = 0.0
+    force = rng.normal(size=(n, 3)) * 1e-3
+    inv_mass = 1.0 / rng.uniform(1e-9, 5e-9, n)
+    locked = rng.integers(0, 8, n).astype(np.int32)
+    drive = rng.normal(size=(n, 3)) * 1e-2 * (rng.uniform(size=(n, 1)) < 0.5)
+    dt, damping, gravity = 1e-6, 0.3, (0.0, 0.0, -9.81)
+    out_pos = wp.zeros(n, dtype=wp.vec3d, device=d)
+    out_vel = wp.zeros(n, dtype=wp.vec3d, device=d)
+    f_arr = wp.array(force, dtype=wp.vec3d, device=d)
+    step_out = wp.zeros(1, dtype=wp.int32, device=d)
+    time_out = wp.zeros(1, dtype=wp.float64, device=d)
+    wp.launch(
+        kernels.node_integrate,
+        dim=n,
+        inputs=[wp.array(inv_mass, dtype=wp.float64, device=d), wp.array(locked, dtype=wp.int32, device=d),
+                wp.vec3d(*gravity), wp.float64(damping), wp.float64(dt), wp.array(drive, dtype=wp.vec3d, device=d),
+                wp.array(pos, dtype=wp.vec3d, device=d), wp.array(vel, dtype=wp.vec3d, device=d),
+                wp.array([4], dtype=wp.int32, device=d), wp.array([0.5], dtype=wp.float64, device=d), f_arr],
+        outputs=[out_pos, out_vel, step_out, time_out],
+        device=d,
+    )  # fmt: skip
+    ref_pos, ref_vel = _integrate_numpy(pos, vel, force, inv_mass, locked, drive, damping, dt, gravity)
+    np.testing.assert_allclose(out_vel.numpy(), ref_vel, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(out_pos.numpy(), ref_pos, rtol=1e-12, atol=1e-15)
+    assert np.all(f_arr.numpy() == 0.0)
+    assert step_out.numpy()[0] == 5 and time_out.numpy()[0] == 0.5 + dt
+
+
+def test_bond_measure_strain_and_energy():
+    """bond_measure gives (d - L0)/L0 for every bond and 0.5 k s^2 summed over loaded intact bonds."""
+    rng = np.random.default_rng(7)
+    pos, bonds, rest, k, _, broken = _random_bonds(rng)
+    d = "cpu"
+    strain = wp.zeros(len(bonds), dtype=wp.float32, device=d)
+    energy = wp.zeros(1, dtype=wp.float64, device=d)
+    rest_arr = wp.array(rest, dtype=wp.float64, device=d)
+    wp.launch(kernels.bond_measure, dim=len(bonds),
+              inputs=[wp.array(bonds, dtype=wp.vec2i, device=d), rest_arr, wp.array(k, dtype=wp.float64, device=d), 0,
+                      wp.array(pos, dtype=wp.vec3d, device=d), rest_arr, wp.array(broken, dtype=wp.int32, device=d)],
+              outputs=[strain, energy], device=d)  # fmt: skip
+    length = np.linalg.norm(pos[bonds[:, 1]] - pos[bonds[:, 0]], axis=1)
+    np.testing.assert_allclose(strain.numpy(), (length - rest) / rest, rtol=1e-6)
+    s = length - rest
+    ref = 0.5 * np.sum(k * s * s * ((s > 0) & (broken < 0)))
+    np.testing.assert_allclose(energy.numpy()[0], ref, rtol=1e-12)
