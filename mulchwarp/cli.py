@@ -35,27 +35,39 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s: %(message)s")
+    if args.command == "inspect":
+        return _guarded(args.command, lambda: print(_describe(args.path)) or 0)
+    return protocol_main(args.command, args)
+
+
+def protocol_main(command: str, args) -> int:
+    """Run protocol ``command`` ("tensile" or "tear") from parsed args; errors become messages and exit codes."""
+    return _guarded(command, lambda: run_protocol_command(command, args), verbose=getattr(args, "verbose", False))
+
+
+def _describe(path) -> str:
+    from .usd import describe_run
+
+    return describe_run(path)
+
+
+def _guarded(command: str, fn, verbose: bool = False) -> int:
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, format="%(levelname)s: %(message)s")
     import warp as wp
 
     wp.config.quiet = True
     try:
-        if args.command == "inspect":
-            from .usd import describe_run
-
-            print(describe_run(args.path))
-            return 0
-        return run_protocol_command(args.command, args)
+        return fn()
     except InputError as exc:
-        print(f"mulchwarp {args.command}: error: {exc}", file=sys.stderr)
+        print(f"mulchwarp {command}: error: {exc}", file=sys.stderr)
         return 2
     except (FileNotFoundError, OSError) as exc:
-        print(f"mulchwarp {args.command}: error: {exc}", file=sys.stderr)
+        print(f"mulchwarp {command}: error: {exc}", file=sys.stderr)
         return 2
 
 
-def run_protocol_command(command: str, args, argv_note: str = "") -> int:
-    """Shared by the CLI and the scene scripts: config from args, run, print the summary."""
+def run_protocol_command(command: str, args) -> int:
+    """Config from args, run, print the summary; returns the exit code (3: diverged, 130: interrupted)."""
     from .cliargs import config_from_args
 
     if command == "tensile":

@@ -6,7 +6,9 @@ Two stiffness calibrations are offered:
   (43.3 N/m for E = 6.82 MPa, D = 1e-5 m, W = 20 mm, u = 1 mm). Its derivation
   neglects the lateral (Poisson) contraction of the strip.
 * :func:`lattice_bond_stiffness` -- exact for the lattice actually built, in small
-  strain, for a strip pulled along x with free lateral edges (see docs/physics.md):
+  strain, for a long strip pulled along x with free lateral edges (see
+  docs/physics.md; the four free corners add an end effect of order u/L, 0.1 %
+  for the paper's strip):
 
   symmetric lattice, bonds carrying compression::
 

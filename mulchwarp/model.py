@@ -228,7 +228,7 @@ class State:
         self.node_vel = wp.zeros(model.node_count, dtype=wp.vec3d, device=d)
         self.sim_step = wp.zeros(1, dtype=wp.int32, device=d)
         self.sim_time = wp.zeros(1, dtype=wp.float64, device=d)
-        self.bond_broken_step = wp.full(model.bond_count, -1, dtype=wp.int32, device=d)
+        self.bond_broken_step = wp.array(np.full(model.bond_count, -1, dtype=np.int32), dtype=wp.int32, device=d)
         self.bond_failure_force = wp.zeros(model.bond_count, dtype=wp.float64, device=d)
         self.bond_rest_length = wp.clone(model.bond_rest_length)
         self.bond_maxwell_force = wp.zeros(model.bond_count, dtype=wp.float64, device=d)

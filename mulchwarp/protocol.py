@@ -225,7 +225,7 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
                     frames.append(Frame(frame, time_s, elong, pos_np.astype(np.float32), intact_np.copy(), strain))
                     if writer is not None:
                         offsets = {n: np.asarray(spec.clamp_velocity_m_s[n], float) * time_s for n in model.clamp_names}
-                        writer.write_frame(pos_np, intact_np, strain, offsets)
+                        writer.write_frame(time_s, pos_np, intact_np, strain, offsets)
                 if stop_at_step is not None and meas.step >= stop_at_step:
                     break
                 if meas.step >= total_steps:

@@ -1,8 +1,9 @@
 """USD export of a run (time samples) and a reader that turns a run back into NumPy arrays.
 
-Layout of a run stage (Z up, metersPerUnit = 1, time code k = output frame k,
-``timeCodesPerSecond`` = frames per *simulated* second, so time code / rate is the
-simulated time):
+Layout of a run stage (Z up, metersPerUnit = 1, ``timeCodesPerSecond`` = output
+frames per *simulated* second, time code = simulated time x that rate: regular
+frames fall on whole time codes 0, 1, 2, ...; the frames of the short tail after
+separation may fall between them):
 
 * ``/Run/Film`` (Mesh): the PFacets. ``points`` time-sampled every frame (float32).
   Broken facets (any of their bonds broken) are listed in time-sampled
@@ -145,11 +146,14 @@ class UsdRunWriter:
             cp.SetWidthsInterpolation(UsdGeom.Tokens.constant)
         self.save()
 
-    def write_frame(self, node_pos_m: np.ndarray, bond_intact: np.ndarray, bond_strain: np.ndarray, clamp_offset_m: dict) -> int:
-        """Author frame k = frames written so far; returns k. Positions are stored as float32."""
+    def write_frame(self, time_s: float, node_pos_m: np.ndarray, bond_intact: np.ndarray, bond_strain: np.ndarray, clamp_offset_m: dict) -> int:
+        """Author the frame at simulated time ``time_s`` (time code = time_s x rate); returns its index.
+
+        Positions are stored as float32. Frames must come in increasing time.
+        """
         Vt = self._Vt
         k = self.frame_count
-        t = float(k)
+        t = float(time_s) * self.stage.GetTimeCodesPerSecond()
         pos32 = np.ascontiguousarray(node_pos_m, dtype=np.float32)
         self._mesh_points.Set(Vt.Vec3fArray.FromNumpy(pos32), t)
         lo, hi = pos32.min(axis=0), pos32.max(axis=0)
@@ -170,7 +174,7 @@ class UsdRunWriter:
             off = np.asarray(clamp_offset_m.get(name, (0.0, 0.0, 0.0)), dtype=np.float64)
             op.Set(self._Gf.Vec3d(*off.tolist()), t)
         self.frame_count += 1
-        self.stage.SetEndTimeCode(float(self.frame_count - 1))
+        self.stage.SetEndTimeCode(t)
         if time.monotonic() - self._last_save > self.save_interval_s:
             self.save()
         return k

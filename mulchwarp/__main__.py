@@ -1,0 +1,7 @@
+"""``python -m mulchwarp`` is the ``mulchwarp`` command."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())

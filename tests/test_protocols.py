@@ -1,0 +1,156 @@
+"""Tensile and tear protocols on small specimens: outputs, quasi-static insensitivity, CLI = scene, bad flags."""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mulchwarp import tear, tensile
+from mulchwarp.calibration import model_pull_stiffness
+from mulchwarp.config import config_from_dict
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["--width-mm", "4", "--length-mm", "12", "--speedup", "2000", "--frames", "60", "--usd-every", "3", "--quiet"]
+TENSILE_COLUMNS = ["time_s", "displacement_m", "elongation", "force_N", "force_fixed_clamp_N", "broken_bonds",
+                   "kinetic_energy_J", "elastic_energy_J"]  # fmt: skip
+
+
+def _read_csv(path):
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    return rows[0], np.array(rows[1:], dtype=float)
+
+
+def test_small_tensile_run_writes_every_output(tmp_path):
+    """A small strip runs to separation and leaves curve.csv, summary.json, plots, USD, resolved config."""
+    cfg = tensile.TensileConfig(width_m=0.004, length_m=0.012, speedup=2000.0, frames=80, usd_every=2)
+    ref = tmp_path / "real.csv"
+    ref.write_text("displacement_mm,force_N\n0,0\n5,0.05\n10,0.1\n20,0.0\n")
+    summary = tensile.run(cfg, out_dir=tmp_path / "run", reference=ref, progress=False)
+    out = tmp_path / "run"
+    for name in ("curve.csv", "summary.json", "curve.png", "morphology.png", "width.png", "tensile.usdc", "config.resolved.json"):
+        assert (out / name).is_file(), name
+    header, data = _read_csv(out / "curve.csv")
+    assert [h for h in header if h in TENSILE_COLUMNS] == TENSILE_COLUMNS
+    assert summary["status"] == "separated"
+    assert json.loads((out / "summary.json").read_text())["peak_force_N"] == summary["peak_force_N"]
+    for key in ("initial_stiffness_N_per_m", "peak_force_N", "displacement_at_peak_m", "elongation_at_first_break",
+                "elongation_at_separation", "first_break_position", "min_width_ratio_at_peak", "bond_law", "steps",
+                "steps_per_second", "device", "quasi_static", "inputs", "reference"):  # fmt: skip
+        assert key in summary, key
+    assert summary["bond_law"]["compression"] is False
+    assert 0.0 <= summary["first_break_position"]["along"] <= 1.0
+    # the peak force is the largest force in the curve; the break makes the force drop to ~0
+    assert summary["peak_force_N"] == pytest.approx(data[:, header.index("force_N")].max())
+    assert abs(data[-1, header.index("force_N")]) < 0.05 * summary["peak_force_N"]
+    assert summary["reference"]["peak_force_N"] == pytest.approx(0.1)
+    assert "rms_force_error_N" in summary["reference"]
+
+
+def test_initial_stiffness_matches_static_solve_of_the_clamped_lattice(tmp_path):
+    """The summary's initial stiffness (tension-only, dynamic pull) agrees with the static solve of the same lattice within 3%."""
+    cfg = tensile.TensileConfig(width_m=0.008, length_m=0.024, max_elongation=0.03, frames=60)
+    setup = tensile.build(cfg)
+    from mulchwarp.protocol import initial_stiffness, run_protocol
+
+    result = run_protocol(setup.spec, tmp_path, progress=False)
+    k0 = initial_stiffness(result.column("displacement_m"), result.column("force_N"), result.column("elongation"))
+    static = model_pull_stiffness(setup.model, "fixed", "moving")["stiffness_N_per_m"]
+    assert abs(k0 / static - 1.0) < 0.03
+
+
+def test_speedup_halving_and_doubling_changes_initial_stiffness_under_2_percent(tmp_path):
+    """Quasi-static loading: speed-up 25, 50, 100 give the same initial stiffness within 2%."""
+    from mulchwarp.protocol import initial_stiffness, run_protocol
+
+    k = {}
+    for s in (25.0, 50.0, 100.0):
+        cfg = tensile.TensileConfig(width_m=0.006, length_m=0.018, speedup=s, max_elongation=0.03, frames=60)
+        setup = tensile.build(cfg)
+        r = run_protocol(setup.spec, tmp_path / str(s), progress=False)
+        k[s] = initial_stiffness(r.column("displacement_m"), r.column("force_N"), r.column("elongation"))
+    assert abs(k[25.0] / k[50.0] - 1) < 0.02
+    assert abs(k[100.0] / k[50.0] - 1) < 0.02
+
+
+def _run(args, cwd):
+    return subprocess.run([sys.executable, *args], cwd=cwd, capture_output=True, text=True, timeout=600)
+
+
+def test_scene_script_and_cli_give_the_same_result(tmp_path):
+    """scenes/tensile_gbt13022.py and `mulchwarp tensile` with the same flags write identical curves (bit for bit)."""
+    a = _run([str(ROOT / "scenes" / "tensile_gbt13022.py"), *TINY, "--out", str(tmp_path / "scene")], tmp_path)
+    assert a.returncode == 0, a.stderr
+    b = _run(["-m", "mulchwarp", "tensile", *TINY, "--out", str(tmp_path / "cli")], tmp_path)
+    assert b.returncode == 0, b.stderr
+    assert (tmp_path / "scene" / "curve.csv").read_bytes() == (tmp_path / "cli" / "curve.csv").read_bytes()
+    assert "initial stiffness" in b.stdout
+    c = _run(["-m", "mulchwarp", "inspect", str(tmp_path / "cli")], tmp_path)
+    assert c.returncode == 0 and "frames:" in c.stdout
+
+
+def test_tear_scene_runs(tmp_path):
+    """scenes/trouser_tear_gbt16578.py runs a tiny specimen and writes its run folder."""
+    args = ["--width-mm", "8", "--length-mm", "16", "--slit-mm", "8", "--clamp-mm", "3", "--speedup", "2000",
+            "--frames", "40", "--max-elongation", "1.5", "--quiet", "--out", str(tmp_path / "tear")]  # fmt: skip
+    r = _run([str(ROOT / "scenes" / "trouser_tear_gbt16578.py"), *args], tmp_path)
+    assert r.returncode == 0, r.stderr
+    for name in ("curve.csv", "summary.json", "curve.png", "tear.usdc"):
+        assert (tmp_path / "tear" / name).is_file()
+    header, _ = _read_csv(tmp_path / "tear" / "curve.csv")
+    for col in ("time_s", "displacement_m", "elongation", "force_N", "broken_bonds", "torn_length_m", "kinetic_energy_J", "elastic_energy_J"):
+        assert col in header
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--speed-mm-min", "-5"], "--speed-mm-min: must be > 0"),
+        (["--width-mm", "0.5"], "width_m = 0.0005 m is smaller than one cell"),
+        (["--topology", "hexagonal"], "topology must be one of"),
+        (["--damping", "1.5"], "damping must be in"),
+        (["--dt-s", "1e-3"], "above the stable limit"),
+    ],
+)
+def test_bad_flags_give_clear_errors(tmp_path, flags, message):
+    """Bad flags exit non-zero with a message that names the parameter, and no traceback."""
+    r = _run(["-m", "mulchwarp", "tensile", *flags, "--quiet", "--out", str(tmp_path / "x")], tmp_path)
+    assert r.returncode == 2
+    assert message in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_config_file_unknown_key_and_units(tmp_path):
+    """TOML configs: unit-suffixed keys convert to SI, unknown keys are refused with the allowed list."""
+    good = tmp_path / "good.toml"
+    good.write_text('width_mm = 10\nlength_mm = 30\npull_speed_mm_min = 100\nyoungs_modulus_MPa = 7.0\ntopology = "asymmetric"\n')
+    from mulchwarp.config import load_config
+
+    cfg = load_config(tensile.TensileConfig, good)
+    assert cfg.width_m == pytest.approx(0.01) and cfg.pull_speed_m_s == pytest.approx(0.1 / 60)
+    assert cfg.youngs_modulus_Pa == pytest.approx(7e6) and cfg.topology == "asymmetric"
+    bad = tmp_path / "bad.toml"
+    bad.write_text("width_mm = 10\nwidht_m = 0.01\n")
+    r = _run(["-m", "mulchwarp", "tensile", "--config", str(bad), "--quiet"], tmp_path)
+    assert r.returncode == 2 and "unknown key 'widht_m'" in r.stderr and "Traceback" not in r.stderr
+    with pytest.raises(Exception, match="given twice"):
+        config_from_dict(tensile.TensileConfig, {"width_m": 0.01, "width_mm": 10})
+
+
+def test_small_tear_follows_the_slit_and_torn_length_grows(tmp_path):
+    """Default (compression) bonds: the tear starts at the slit tip, stays near the slit line, torn length never shrinks."""
+    cfg = tear.TearConfig(width_m=0.02, length_m=0.04, slit_length_m=0.02, clamp_length_m=0.008, speedup=400.0,
+                          frames=150, max_elongation=4.5, usd_every=10)  # fmt: skip
+    summary = tear.run(cfg, out_dir=tmp_path / "tear", write_usd=False, progress=False)
+    header, data = _read_csv(tmp_path / "tear" / "curve.csv")
+    torn = data[:, header.index("torn_length_m")]
+    assert np.all(np.diff(torn) >= 0.0)
+    assert torn[-1] >= 0.004  # the tear has advanced at least 4 mm past the tip
+    assert summary["max_tear_deviation_m"] <= 0.0025
+    first = summary["first_break"]["rest_midpoint_m"]
+    assert abs(first[0] - 0.02) <= 0.002 and abs(first[1] - 0.01) <= 0.002  # at the slit tip
+    assert summary["force_drops"] >= 2

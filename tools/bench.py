@@ -1,0 +1,98 @@
+"""Benchmark: solver steps per second and ns per node-step for film strips of growing size.
+
+    python tools/bench.py                      # cpu (and cuda:0 when present), 2.5k / 40k / 250k nodes
+    python tools/bench.py --devices cpu --sizes 2481 --seconds 5
+
+Each case is the paper's symmetric strip (u = 1 mm, k = 43.3 N/m, tension-only
+bonds), 20 mm wide and as long as needed for the node count, clamped like the
+tensile test and pulled at 1 m/s with Cundall damping 0.2, stepped through
+Solver.advance (captured graphs of 50 steps). The strip is pre-stretched by 1%
+so the bond kernel does its full work (an unloaded tension-only bond returns
+early). Timing covers advance() plus a final synchronize.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+import warp as wp
+
+import mulchwarp as mw
+
+
+def strip_for_nodes(nodes: int, width_m: float = 0.02, spacing_m: float = 1e-3):
+    """Symmetric strip of width W whose length gives about ``nodes`` nodes."""
+    ny = int(round(width_m / spacing_m))
+    per_column = (ny + 1) + ny  # grid column + centre column
+    nx = max(1, int(round((nodes - (ny + 1)) / per_column)))
+    return mw.rectangle_film(width_m, nx * spacing_m, spacing_m, "symmetric")
+
+
+def bench_case(nodes: int, device: str, seconds: float, graph_steps: int = 50) -> dict:
+    film = strip_for_nodes(nodes)
+    length = film.bounds_m[1, 0]
+    b = mw.ModelBuilder(film, mw.FilmMaterial(), mw.ElasticBond(43.3, 1e9))
+    b.add_clamp("fixed", film.nodes_in_box(hi=(0.0, None, None)))
+    b.add_clamp("moving", film.nodes_in_box(lo=(length, None, None)))
+    model = b.finalize(device)
+    solver = mw.Solver(model, damping=0.2, graph_steps=graph_steps)
+    state, control = model.state(), model.control()
+    p = film.node_pos_m.copy()
+    p[:, 0] *= 1.01
+    state.node_pos.assign(p)
+    control.set_clamp_velocity("moving", (1.0, 0.0, 0.0))
+    dt = 0.9 * solver.stable_dt_s
+    solver.advance(state, control, dt, 2 * graph_steps)  # compile, capture, warm up
+    wp.synchronize_device(model.device)
+    chunk = graph_steps
+    steps = 0
+    t0 = time.perf_counter()
+    while True:
+        solver.advance(state, control, dt, chunk)
+        steps += chunk
+        if steps % (20 * chunk) == 0 or chunk >= 1000:
+            wp.synchronize_device(model.device)
+            if time.perf_counter() - t0 > seconds:
+                break
+    wp.synchronize_device(model.device)
+    wall = time.perf_counter() - t0
+    solver.measure(state)  # raises if the benchmark diverged
+    return {
+        "device": device,
+        "nodes": model.node_count,
+        "bonds": model.bond_count,
+        "steps": steps,
+        "steps_per_s": steps / wall,
+        "node_steps_per_s": steps * model.node_count / wall,
+        "ns_per_node_step": 1e9 * wall / (steps * model.node_count),
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[2481, 40000, 250000], help="target node counts")
+    parser.add_argument("--devices", nargs="+", default=None, help="Warp devices (default: cpu, and cuda:0 if present)")
+    parser.add_argument("--seconds", type=float, default=5.0, help="timed seconds per case")
+    args = parser.parse_args(argv)
+    wp.config.quiet = True
+    wp.init()
+    devices = args.devices or (["cpu"] + (["cuda:0"] if wp.is_cuda_available() else []))
+    print(f"machine: {platform.machine()} {platform.processor()} ({os.cpu_count()} cores), {platform.system()} {platform.release()}")
+    print(f"python {platform.python_version()}, warp {wp.config.version}, mulchwarp {mw.__version__}")
+    for d in devices:
+        print(f"device {d}: {wp.get_device(d).name}")
+    print()
+    print(f"{'device':8} {'nodes':>8} {'bonds':>8} {'steps/s':>10} {'node-steps/s':>14} {'ns/node-step':>13}")
+    for d in devices:
+        for n in args.sizes:
+            r = bench_case(n, d, args.seconds)
+            print(f"{r['device']:8} {r['nodes']:8d} {r['bonds']:8d} {r['steps_per_s']:10.0f} {r['node_steps_per_s']:14.3e} {r['ns_per_node_step']:13.1f}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
