@@ -50,7 +50,9 @@ class ProtocolSpec:
         max_elongation: stop when displacement / gauge length exceeds this.
         frame_count: target number of output frames up to ``max_elongation``.
         usd_every: write every n-th output frame to USD (and keep it for pictures).
-        tail_elongation: keep running this much elongation after separation.
+        tail_elongation, tail_wave_transits: after separation keep running for this much more
+            elongation, or this many elastic-wave transits of the gauge length, whichever is longer
+            (so the pieces have time to spring back, or not).
         columns: CSV columns after the base ones, with functions (FrameContext) -> float.
     """
 
@@ -67,6 +69,7 @@ class ProtocolSpec:
     frame_count: int = 1000
     usd_every: int = 5
     tail_elongation: float = 0.05
+    tail_wave_transits: float = 50.0
     columns: dict = dataclasses.field(default_factory=dict)
     record_fixed_clamp_force: bool = True
 
@@ -123,6 +126,7 @@ class ProtocolResult:
     separation_elongation: float | None
     final_state_pos_m: np.ndarray
     final_bond_intact: np.ndarray
+    final_bond_rest_length_m: np.ndarray
 
     def column(self, name: str) -> np.ndarray:
         return self.rows[:, self.columns.index(name)] if self.rows.size else np.zeros(0)
@@ -161,6 +165,8 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
     direction = spec.pull_direction
     speed = spec.separation_speed_m_s
     total_time = spec.max_elongation * spec.gauge_length_m / speed
+    wave_speed = model.material.wave_speed_m_s / math.sqrt(model.mass_scale)
+    tail_time_s = max(spec.tail_elongation * spec.gauge_length_m / speed, spec.tail_wave_transits * spec.gauge_length_m / wave_speed)
     total_steps = max(1, int(math.ceil(total_time / dt)))
     steps_per_frame = max(1, int(round(total_steps / max(1, spec.frame_count))))
     out_dir = Path(out_dir)
@@ -217,7 +223,7 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
                 if nbroken != broken_prev and separation_elongation is None:
                     if not clamps_connected(model, intact_np, spec.pull_clamp, spec.anchor_clamp):
                         separation_elongation = elong
-                        stop_at_step = meas.step + int(math.ceil(spec.tail_elongation * spec.gauge_length_m / speed / dt))
+                        stop_at_step = meas.step + int(math.ceil(tail_time_s / dt))
                         status, message = "separated", f"the clamps separated at elongation {elong:.4g}"
                 broken_prev = nbroken
                 if frame % usd_every == 0 or (stop_at_step is not None and meas.step >= stop_at_step):
@@ -259,6 +265,7 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
         separation_elongation=separation_elongation,
         final_state_pos_m=pos_np,
         final_bond_intact=intact_np,
+        final_bond_rest_length_m=state.bond_rest_length.numpy(),
     )
 
 

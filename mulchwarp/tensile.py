@@ -186,10 +186,9 @@ def summarize(setup: TensileSetup, result, resolved: dict, reference, out: Path)
     first = result.first_break
     broken = result.column("broken_bonds")
     first_break_elong = float(e[np.argmax(broken > 0)]) if (broken > 0).any() else None
-    final_strain = None
-    if result.frames:
-        last = result.frames[-1]
-        final_strain = float(np.mean(last.bond_strain[last.bond_intact])) if last.bond_intact.any() else None
+    final_length = final_length_ratio(model, result) if result.separation_elongation is not None else None
+    md = np.abs(model.bond_direction_np[:, 0]) > 0.99  # bonds along the pull axis
+    residual = float(np.mean(result.final_bond_rest_length_m[md] / model.bond_rest_length_np[md]))
     summary = {
         **common_summary(result, model, peak, resolved, out),
         "initial_stiffness_N_per_m": k0,
@@ -207,12 +206,44 @@ def summarize(setup: TensileSetup, result, resolved: dict, reference, out: Path)
         "first_break_position": None if first is None else {"along": first["along"], "across": first["across"], **first},
         "min_width_ratio_at_peak": float(result.column("min_width_ratio")[ipk]) if f.size else None,
         "mid_width_ratio_at_peak": float(result.column("mid_width_ratio")[ipk]) if f.size else None,
-        "final_mean_bond_strain": final_strain,
+        "final_length_ratio": final_length,
+        "residual_stretch_ratio": residual,
     }
     if reference is not None:
         cmp, _ = compare_reference(reference, d, f, cfg.length_m, result.separation_elongation)
         summary["reference"] = cmp
     return summary
+
+
+def final_length_ratio(model, result) -> float | None:
+    """Length along x of the broken strip's pieces (sum over pieces of >= 5% of the nodes) / initial length.
+
+    Tension-only pieces that spring back crumple (nothing resists compression), so this is
+    well below 1 for the paper's law. ``residual_stretch_ratio`` in the summary is the
+    material measure: mean rest length / initial length of the bonds along x (1 for the
+    elastic laws, > 1 after plastic flow), the length a piece has when laid flat.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    if not result.frames:
+        return None
+    last = result.frames[-1]
+    bonds = model.film.bond_nodes[last.bond_intact]
+    n = model.node_count
+    _, labels = connected_components(coo_matrix((np.ones(len(bonds)), (bonds[:, 0], bonds[:, 1])), shape=(n, n)), directed=False)
+    x = last.node_pos_m[:, 0].astype(np.float64)
+    total = 0.0
+    for lab in np.unique(labels):
+        nodes = labels == lab
+        if nodes.sum() >= 0.05 * n:
+            total += float(x[nodes].max() - x[nodes].min())
+    return total / setup_length(model)
+
+
+def setup_length(model) -> float:
+    lo, hi = model.film.bounds_m
+    return float(hi[0] - lo[0])
 
 
 def write_pictures(setup: TensileSetup, result, summary: dict, out: Path, reference=None) -> None:
