@@ -131,3 +131,26 @@ def break_force_from_strength(tensile_strength_Pa: float, thickness_m: float, sp
     D = require_finite_positive("thickness_m", thickness_m, "m")
     u = require_finite_positive("spacing_m", spacing_m, "m")
     return s * D * u
+
+
+def plastic_parameters_from_film(youngs_modulus_Pa: float, yield_stress_Pa: float, tensile_strength_Pa: float, elongation_at_break: float) -> dict:
+    """Elastoplastic bond parameters (config keys) from the real film's tensile numbers.
+
+    Axial bonds follow the film strain in the affine (small-strain) picture, so the bond
+    yields at the film's yield strain sigma_y/E, hardens with the film's post-yield slope
+    relative to E, and fails at the film's elongation at break:
+
+        yield_strain = sigma_y / E
+        hardening_ratio = ((sigma_uts - sigma_y) / (eps_b - sigma_y/E)) / E
+        break_strain = eps_b
+    """
+    E = require_finite_positive("youngs_modulus_Pa", youngs_modulus_Pa, "Pa")
+    sy = require_finite_positive("yield_stress_Pa", yield_stress_Pa, "Pa")
+    su = require_finite_positive("tensile_strength_Pa", tensile_strength_Pa, "Pa")
+    eb = require_finite_positive("elongation_at_break", elongation_at_break)
+    ey = sy / E
+    if su < sy:
+        raise InputError(f"tensile_strength_Pa must be >= yield_stress_Pa = {sy:g} Pa, got {su:g}")
+    if eb <= ey:
+        raise InputError(f"elongation_at_break must exceed the yield strain sigma_y/E = {ey:.4g}, got {eb:g}")
+    return {"yield_strain": ey, "hardening_ratio": (su - sy) / (eb - ey) / E, "break_strain": eb}

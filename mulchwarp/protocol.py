@@ -53,6 +53,8 @@ class ProtocolSpec:
         tail_elongation, tail_wave_transits: after separation keep running for this much more
             elongation, or this many elastic-wave transits of the gauge length, whichever is longer
             (so the pieces have time to spring back, or not).
+        dense_until_elongation, dense_factor: below this elongation write CSV rows
+            ``dense_factor`` times more often (for the initial-stiffness fit; not USD frames).
         columns: CSV columns after the base ones, with functions (FrameContext) -> float.
     """
 
@@ -70,6 +72,8 @@ class ProtocolSpec:
     usd_every: int = 5
     tail_elongation: float = 0.05
     tail_wave_transits: float = 50.0
+    dense_until_elongation: float = 0.03
+    dense_factor: int = 10
     columns: dict = dataclasses.field(default_factory=dict)
     record_fixed_clamp_force: bool = True
 
@@ -196,6 +200,7 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
         bar = tqdm(total=total_steps, unit="step", unit_scale=True, desc=spec.name, leave=True)
     t_wall = time.perf_counter()
     frame = 0
+    next_regular_step = 0
     with open(csv_path, "w", buffering=1) as csv:
         csv.write(",".join(columns) + "\n")
         try:
@@ -226,21 +231,26 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
                         stop_at_step = meas.step + int(math.ceil(tail_time_s / dt))
                         status, message = "separated", f"the clamps separated at elongation {elong:.4g}"
                 broken_prev = nbroken
-                if frame % usd_every == 0 or (stop_at_step is not None and meas.step >= stop_at_step):
-                    strain = solver.bond_strain(state)
-                    frames.append(Frame(frame, time_s, elong, pos_np.astype(np.float32), intact_np.copy(), strain))
-                    if writer is not None:
-                        offsets = {n: np.asarray(spec.clamp_velocity_m_s[n], float) * time_s for n in model.clamp_names}
-                        writer.write_frame(time_s, pos_np, intact_np, strain, offsets)
-                if stop_at_step is not None and meas.step >= stop_at_step:
+                stopping = stop_at_step is not None and meas.step >= stop_at_step
+                if meas.step >= next_regular_step or stopping:  # a regular output frame
+                    if frame % usd_every == 0 or stopping:
+                        strain = solver.bond_strain(state)
+                        frames.append(Frame(frame, time_s, elong, pos_np.astype(np.float32), intact_np.copy(), strain))
+                        if writer is not None:
+                            offsets = {n: np.asarray(spec.clamp_velocity_m_s[n], float) * time_s for n in model.clamp_names}
+                            writer.write_frame(time_s, pos_np, intact_np, strain, offsets)
+                    frame += 1
+                    next_regular_step += steps_per_frame
+                if stopping or meas.step >= total_steps:
                     break
-                if meas.step >= total_steps:
-                    break
-                n = steps_per_frame if stop_at_step is None else min(steps_per_frame, max(1, stop_at_step - meas.step))
+                n = next_regular_step - meas.step
+                if elong < spec.dense_until_elongation:  # finer CSV rows for the initial stiffness fit
+                    n = min(n, max(1, steps_per_frame // spec.dense_factor))
+                if stop_at_step is not None:
+                    n = min(n, max(1, stop_at_step - meas.step))
                 solver.advance(state, control, dt, n)
                 if bar is not None:
                     bar.update(n)
-                frame += 1
         except DivergenceError as exc:
             status, message = "diverged", str(exc)
             log.error("%s", exc)

@@ -13,6 +13,7 @@ SMALL = dict(width_m=0.004, length_m=0.012, speedup=2000.0, frames=40, usd_every
 
 def _run(tmp_path, name="run.usda", columns=None, **over):
     setup = tensile.build(tensile.TensileConfig(**{**SMALL, **over}))
+    setup.spec.dense_until_elongation = 0.0  # one CSV row per frame
     if columns:
         setup.spec.columns.update(columns)
     result = run_protocol(setup.spec, tmp_path, usd_path=tmp_path / name, usd_metadata={"protocol": "tensile", "note": "test"}, progress=False)
