@@ -55,7 +55,7 @@ def _guarded(command: str, fn, verbose: bool = False) -> int:
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, format="%(levelname)s: %(message)s")
     import warp as wp
 
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_DEBUG if verbose else wp.LOG_ERROR  # no module-load chatter, no CUDA-missing warning on CPU
     try:
         return fn()
     except InputError as exc:

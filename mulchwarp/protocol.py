@@ -34,6 +34,7 @@ from .solver import Solver
 log = logging.getLogger(__name__)
 
 BASE_COLUMNS = ("time_s", "displacement_m", "elongation", "force_N")
+STIFFNESS_WINDOW = (0.002, 0.02)  # elongation range of the initial-stiffness fit
 
 
 @dataclasses.dataclass
@@ -234,7 +235,7 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
                 stopping = stop_at_step is not None and meas.step >= stop_at_step
                 if meas.step >= next_regular_step or stopping:  # a regular output frame
                     if frame % usd_every == 0 or stopping:
-                        strain = solver.bond_strain(state)
+                        strain = solver.last_bond_strain()
                         frames.append(Frame(frame, time_s, elong, pos_np.astype(np.float32), intact_np.copy(), strain))
                         if writer is not None:
                             offsets = {n: np.asarray(spec.clamp_velocity_m_s[n], float) * time_s for n in model.clamp_names}
@@ -320,7 +321,20 @@ def quasi_static_indicators(result: ProtocolResult, peak_force_N: float, warn_ki
             mismatch = np.abs(f[loaded] - ff[loaded]) / max(abs(peak_force_N), 1e-300)
             out["clamp_force_mismatch_max"] = float(mismatch.max())
             out["clamp_force_mismatch_mean"] = float(mismatch.mean())
+    # The small-strain window of the initial-stiffness fit, where a too fast start shows first.
+    el = result.column("elongation")
+    window = (el >= STIFFNESS_WINDOW[0]) & (el <= STIFFNESS_WINDOW[1]) & (broken == 0)
+    if window.any() and "force_fixed_clamp_N" in result.columns:
+        ff = result.column("force_fixed_clamp_N")
+        scale = max(float(np.mean(np.abs(f[window]))), 1e-300)
+        out["initial_window_clamp_force_mismatch"] = float(np.mean(np.abs(f[window] - ff[window])) / scale)
+        out["initial_window_kinetic_to_elastic_max"] = float(np.max(ke[window] / np.maximum(ee[window], 1e-300)))
     warnings = []
+    if out.get("initial_window_clamp_force_mismatch", 0.0) > 0.1:
+        warnings.append(
+            f"not quasi-static at small strain: the clamp forces differ by {100 * out['initial_window_clamp_force_mismatch']:.3g}% "
+            "over the initial-stiffness window; lower the speed-up (the initial stiffness is unreliable)"
+        )
     if out.get("kinetic_to_elastic_mean", 0.0) > warn_kinetic_ratio:
         warnings.append(
             f"not quasi-static: mean kinetic/elastic energy {out['kinetic_to_elastic_mean']:.3g} > {warn_kinetic_ratio}; lower the speed-up"
@@ -334,8 +348,10 @@ def quasi_static_indicators(result: ProtocolResult, peak_force_N: float, warn_ki
     return out
 
 
-def initial_stiffness(displacement_m: np.ndarray, force_N: np.ndarray, elongation: np.ndarray, lo=0.002, hi=0.02) -> float:
-    """Least-squares slope dF/dl [N/m] over the small-strain window lo <= elongation <= hi."""
+def initial_stiffness(displacement_m: np.ndarray, force_N: np.ndarray, elongation: np.ndarray, lo=None, hi=None) -> float:
+    """Least-squares slope dF/dl [N/m] over the small-strain window lo <= elongation <= hi (default 0.2-2 %)."""
+    lo = STIFFNESS_WINDOW[0] if lo is None else lo
+    hi = STIFFNESS_WINDOW[1] if hi is None else hi
     sel = (elongation >= lo) & (elongation <= hi)
     if sel.sum() < 3:
         sel = np.argsort(np.abs(elongation - hi))[:3]

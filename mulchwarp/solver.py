@@ -80,11 +80,13 @@ class Solver:
         self._scalars = wp.zeros(3, dtype=wp.float64, device=d)  # kinetic, elastic, max speed
         self._nonfinite = wp.zeros(1, dtype=wp.int32, device=d)
         self._graphs: dict = {}
+        self.last_dt_s: float | None = None
 
     # -- one step ---------------------------------------------------------------------------
 
     def step(self, state_in: State, state_out: State, control: Control, dt: float) -> None:
         """Advance one step of dt [s] from state_in to state_out (may be the same object)."""
+        self.last_dt_s = float(dt)
         self._bond_forces(state_in, state_out, self._node_force, update_failure=True, dt=dt)
         self._integrate(state_in, state_out, control, dt)
 
@@ -145,6 +147,7 @@ class Solver:
         steps = int(steps)
         if steps <= 0:
             return
+        self.last_dt_s = float(dt)
         full, rest = divmod(steps, self.graph_steps)
         if full:
             graph = self._graph(state, control, float(dt))
@@ -189,7 +192,7 @@ class Solver:
         if int(self._nonfinite.numpy()[0]) > 0:
             raise DivergenceError(
                 f"simulation diverged: non-finite positions or velocities at step {step} "
-                f"(dt = {self._last_dt_text()}; stable limit {self.stable_dt_s:.4g} s)",
+                f"(dt = {self.last_dt_s} s; stable limit {self.stable_dt_s:.4g} s)",
                 step,
             )
         if scalars[2] > self.max_speed_m_s:
@@ -208,10 +211,6 @@ class Solver:
             broken_bonds=int(np.count_nonzero(state.bond_broken_step.numpy() >= 0)),
         )
 
-    def bond_strain(self, state: State) -> np.ndarray:
-        """(B,) float32 engineering strain of every bond after the last :meth:`measure`."""
+    def last_bond_strain(self) -> np.ndarray:
+        """(B,) float32 engineering strain (d - L0)/L0 of every bond at the last :meth:`measure`."""
         return self._bond_strain.numpy().copy()
-
-    def _last_dt_text(self) -> str:
-        keys = [k[2] for k in self._graphs]
-        return f"{keys[-1]:.4g} s" if keys else "?"

@@ -182,7 +182,7 @@ def summarize(setup: TensileSetup, result, resolved: dict, reference, out: Path)
     peak = float(f[ipk]) if f.size else 0.0
     k0 = initial_stiffness(d, f, e) if f.size > 3 else float("nan")
     free_edge = strip_stiffness(model.bond_law.stiffness_N_m, cfg.spacing_m, cfg.width_m, cfg.length_m, cfg.topology, model.compression)
-    static = model_pull_stiffness(model, "fixed", "moving")["stiffness_N_per_m"] if model.anisotropy is None else None
+    static = model_pull_stiffness(model, "fixed", "moving")["stiffness_N_per_m"]
     first = result.first_break
     broken = result.column("broken_bonds")
     first_break_elong = float(e[np.argmax(broken > 0)]) if (broken > 0).any() else None

@@ -78,7 +78,7 @@ def main(argv=None) -> int:
     parser.add_argument("--devices", nargs="+", default=None, help="Warp devices (default: cpu, and cuda:0 if present)")
     parser.add_argument("--seconds", type=float, default=5.0, help="timed seconds per case")
     args = parser.parse_args(argv)
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_ERROR
     wp.init()
     devices = args.devices or (["cpu"] + (["cuda:0"] if wp.is_cuda_available() else []))
     print(f"machine: {platform.machine()} {platform.processor()} ({os.cpu_count()} cores), {platform.system()} {platform.release()}")
