@@ -113,3 +113,31 @@ def pick_frames(frames, elongations, labels):
     for target, label in zip(elongations, labels):
         out.append(dataclasses.replace(frames[int(np.argmin(np.abs(el - target)))], label=label))
     return out
+
+
+def plot_broken_bonds(path, film, frames, title: str):
+    """Broken bonds (red) on the film's rest configuration, one panel per frame: the tear path."""
+    from matplotlib.collections import LineCollection
+
+    plt = _pyplot()
+    frames = list(frames)
+    if not frames:
+        return
+    lo, hi = film.bounds_m
+    aspect = (hi[1] - lo[1]) / max(hi[0] - lo[0], 1e-12)
+    fig, axes = plt.subplots(1, len(frames), figsize=(3.2 * len(frames), 3.2 * aspect + 0.9), squeeze=False)
+    seg = film.node_pos_m[film.bond_nodes][:, :, :2] * 1e3
+    for ax, f in zip(axes[0], frames):
+        ax.add_collection(LineCollection(seg[f.bond_intact], colors="0.8", linewidths=0.2))
+        ax.add_collection(LineCollection(seg[~f.bond_intact], colors="tab:red", linewidths=1.0))
+        ax.set_xlim(lo[0] * 1e3 - 1, hi[0] * 1e3 + 1)
+        ax.set_ylim(lo[1] * 1e3 - 1, hi[1] * 1e3 + 1)
+        ax.set_aspect("equal")
+        ax.set_title(f.label or f"elongation {100 * f.elongation:.0f}%", fontsize=8)
+        ax.set_xlabel("x [mm]", fontsize=8)
+        ax.tick_params(labelsize=7)
+    axes[0, 0].set_ylabel("y [mm]", fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    _save(fig, Path(path))
+    plt.close(fig)

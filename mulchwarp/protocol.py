@@ -33,7 +33,7 @@ from .solver import Solver
 
 log = logging.getLogger(__name__)
 
-BASE_COLUMNS = ("time_s", "displacement_m", "elongation", "force_N")
+BASE_COLUMNS = ("time_s", "displacement_m", "elongation", "force_N")  # then force_fixed_clamp_N: the anchor clamp's force
 STIFFNESS_WINDOW = (0.002, 0.02)  # elongation range of the initial-stiffness fit
 
 
@@ -76,7 +76,6 @@ class ProtocolSpec:
     dense_until_elongation: float = 0.03
     dense_factor: int = 10
     columns: dict = dataclasses.field(default_factory=dict)
-    record_fixed_clamp_force: bool = True
 
     @property
     def pull_direction(self) -> np.ndarray:
@@ -176,10 +175,7 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
     steps_per_frame = max(1, int(round(total_steps / max(1, spec.frame_count))))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    columns = list(BASE_COLUMNS)
-    if spec.record_fixed_clamp_force:
-        columns.append("force_fixed_clamp_N")
-    columns += ["broken_bonds", *spec.columns.keys(), "kinetic_energy_J", "elastic_energy_J"]
+    columns = [*BASE_COLUMNS, "force_fixed_clamp_N", "broken_bonds", *spec.columns.keys(), "kinetic_energy_J", "elastic_energy_J"]
     csv_path = out_dir / "curve.csv"
     usd_every = max(1, int(spec.usd_every))
     frame_time_s = steps_per_frame * dt * usd_every
@@ -215,10 +211,8 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
                 disp = speed * time_s
                 elong = disp / spec.gauge_length_m
                 force = float(np.dot(meas.clamp_force_N[spec.pull_clamp], direction))
-                row = [time_s, disp, elong, force]
-                if spec.record_fixed_clamp_force:
-                    row.append(float(-np.dot(meas.clamp_force_N[spec.anchor_clamp], direction)))
-                row.append(nbroken)
+                anchor_force = float(-np.dot(meas.clamp_force_N[spec.anchor_clamp], direction))
+                row = [time_s, disp, elong, force, anchor_force, nbroken]
                 ctx = FrameContext(spec, state, meas, pos_np, intact_np)
                 row += [float(fn(ctx)) for fn in spec.columns.values()]
                 row += [meas.kinetic_energy_J, meas.elastic_energy_J]
@@ -316,15 +310,14 @@ def quasi_static_indicators(result: ProtocolResult, peak_force_N: float, warn_ki
         ratio = ke[loaded] / ee[loaded]
         out["kinetic_to_elastic_max"] = float(ratio.max())
         out["kinetic_to_elastic_mean"] = float(ratio.mean())
-        if "force_fixed_clamp_N" in result.columns:
-            ff = result.column("force_fixed_clamp_N")
-            mismatch = np.abs(f[loaded] - ff[loaded]) / max(abs(peak_force_N), 1e-300)
-            out["clamp_force_mismatch_max"] = float(mismatch.max())
-            out["clamp_force_mismatch_mean"] = float(mismatch.mean())
+        ff = result.column("force_fixed_clamp_N")
+        mismatch = np.abs(f[loaded] - ff[loaded]) / max(abs(peak_force_N), 1e-300)
+        out["clamp_force_mismatch_max"] = float(mismatch.max())
+        out["clamp_force_mismatch_mean"] = float(mismatch.mean())
     # The small-strain window of the initial-stiffness fit, where a too fast start shows first.
     el = result.column("elongation")
     window = (el >= STIFFNESS_WINDOW[0]) & (el <= STIFFNESS_WINDOW[1]) & (broken == 0)
-    if window.any() and "force_fixed_clamp_N" in result.columns:
+    if window.any():
         ff = result.column("force_fixed_clamp_N")
         scale = max(float(np.mean(np.abs(f[window]))), 1e-300)
         out["initial_window_clamp_force_mismatch"] = float(np.mean(np.abs(f[window] - ff[window])) / scale)

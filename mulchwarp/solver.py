@@ -58,9 +58,18 @@ class Solver:
         gravity_m_s2: gravity vector [m/s^2]; off (zero) in the paper's protocols.
         graph_steps: steps per captured graph in :meth:`advance`.
         max_speed_m_s: a node faster than this counts as divergence (default 100 x wave speed).
+        enforce_stable_dt: :meth:`advance` refuses a dt above the stable limit (InputError).
     """
 
-    def __init__(self, model: Model, damping: float = 0.0, gravity_m_s2=(0.0, 0.0, 0.0), graph_steps: int = 50, max_speed_m_s=None):
+    def __init__(
+        self,
+        model: Model,
+        damping: float = 0.0,
+        gravity_m_s2=(0.0, 0.0, 0.0),
+        graph_steps: int = 50,
+        max_speed_m_s=None,
+        enforce_stable_dt: bool = True,
+    ):
         self.model = model
         self.damping = require_range("damping", damping, 0.0, 1.0, hi_open=True)
         g = np.asarray(gravity_m_s2, dtype=np.float64).reshape(-1)
@@ -72,6 +81,7 @@ class Solver:
         self.graph_steps = int(graph_steps)
         self.max_speed_m_s = float(max_speed_m_s) if max_speed_m_s is not None else 100.0 * model.material.wave_speed_m_s
         self.stable_dt_s = model.stable_time_step()
+        self.enforce_stable_dt = bool(enforce_stable_dt)
         d = model.device
         self._node_force = wp.zeros(model.node_count, dtype=wp.vec3d, device=d)
         self._scratch_force = wp.zeros(model.node_count, dtype=wp.vec3d, device=d)
@@ -81,6 +91,7 @@ class Solver:
         self._nonfinite = wp.zeros(1, dtype=wp.int32, device=d)
         self._graphs: dict = {}
         self.last_dt_s: float | None = None
+        self._checked_dt_s: float | None = None
 
     # -- one step ---------------------------------------------------------------------------
 
@@ -147,6 +158,9 @@ class Solver:
         steps = int(steps)
         if steps <= 0:
             return
+        if self.enforce_stable_dt and dt != self._checked_dt_s:
+            self.model.check_time_step(dt)
+            self._checked_dt_s = dt
         self.last_dt_s = float(dt)
         full, rest = divmod(steps, self.graph_steps)
         if full:

@@ -27,7 +27,7 @@ from .config import FilmRunConfig
 from .errors import InputError, require_finite_positive
 from .film import rectangle_film
 from .model import ModelBuilder
-from .outputs import new_run_dir, pick_frames, plot_curve, plot_morphology
+from .outputs import new_run_dir, pick_frames, plot_broken_bonds, plot_curve, plot_morphology
 from .protocol import ProtocolSpec, common_summary, compare_reference, run_protocol, write_json_atomic
 from .solver import Solver
 
@@ -118,7 +118,6 @@ def build(config: TearConfig | None = None) -> TearSetup:
         frame_count=cfg.frames,
         usd_every=cfg.usd_every,
         columns={"torn_length_m": tracker.torn_length, "tear_deviation_m": tracker.deviation},
-        record_fixed_clamp_force=True,
     )
     return TearSetup(cfg, film, model, solver, spec.control, spec)
 
@@ -241,8 +240,8 @@ def write_pictures(setup: TearSetup, result, summary: dict, out: Path) -> None:
         targets = [0.0, 0.33 * last, 0.66 * last, last]
         labels = [f"separation {100 * t:.0f}%" for t in targets]
         frames = pick_frames(result.frames, targets, labels)
-        plot_morphology(out / "morphology.png", setup.film, frames, title + " (rest x-y view of broken bonds)", view=(0, 1))
-        plot_morphology(out / "morphology_side.png", setup.film, frames, title + " (x-z view)", view=(0, 2))
+        plot_broken_bonds(out / "tear_path.png", setup.film, frames, title + ": broken bonds (red) on the flat specimen")
+        plot_morphology(out / "morphology.png", setup.film, frames, title + " (side view, x-z)", view=(0, 2))
 
 
 def format_summary(summary: dict) -> str:

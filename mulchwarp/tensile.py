@@ -246,7 +246,7 @@ def setup_length(model) -> float:
     return float(hi[0] - lo[0])
 
 
-def write_pictures(setup: TensileSetup, result, summary: dict, out: Path, reference=None) -> None:
+def write_pictures(setup: TensileSetup, result, summary: dict, out: Path) -> None:
     d, f = result.column("displacement_m"), result.column("force_N")
     if not f.size:
         return

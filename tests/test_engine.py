@@ -136,7 +136,7 @@ def test_stable_limit_is_safe_tight_and_enforced(make_strip):
     assert limit <= exact < 1.6 * limit
 
     def amplitude(dt):
-        solver = mw.Solver(model, damping=0.0)
+        solver = mw.Solver(model, damping=0.0, enforce_stable_dt=False)
         state, control = model.state(), model.control()
         rng = np.random.default_rng(0)
         p = film.node_pos_m + rng.normal(scale=1e-8, size=(n, 3)) * (model.node_dof_locked_np == 0)[:, None]
@@ -156,6 +156,9 @@ def test_divergence_is_detected_with_step(make_strip):
     solver = mw.Solver(model, damping=0.0)
     state, control = model.state(), model.control()
     control.set_clamp_velocity("moving", (0.5, 0.0, 0.0))
+    with pytest.raises(mw.InputError, match="stable limit"):
+        solver.advance(state, control, 5.0 * solver.stable_dt_s, 100)
+    solver.enforce_stable_dt = False
     with pytest.raises(mw.DivergenceError, match="diverged") as info:
         for _ in range(100):
             solver.advance(state, control, 5.0 * solver.stable_dt_s, 100)

@@ -99,7 +99,7 @@ def test_tear_scene_runs(tmp_path):
             "--frames", "40", "--max-elongation", "1.5", "--quiet", "--out", str(tmp_path / "tear")]  # fmt: skip
     r = _run([str(ROOT / "scenes" / "trouser_tear_gbt16578.py"), *args], tmp_path)
     assert r.returncode == 0, r.stderr
-    for name in ("curve.csv", "summary.json", "curve.png", "tear.usdc"):
+    for name in ("curve.csv", "summary.json", "curve.png", "tear_path.png", "morphology.png", "tear.usdc"):
         assert (tmp_path / "tear" / name).is_file()
     header, _ = _read_csv(tmp_path / "tear" / "curve.csv")
     for col in ("time_s", "displacement_m", "elongation", "force_N", "broken_bonds", "torn_length_m", "kinetic_energy_J", "elastic_energy_J"):
