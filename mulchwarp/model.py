@@ -179,7 +179,9 @@ class Model:
         lam = np.zeros(self.node_count)
         np.add.at(lam, i, k / m[i] + cross * free[j])
         np.add.at(lam, j, k / m[j] + cross * free[i])
-        lam_max = float(lam[free].max()) if free.any() else float(lam.max())
+        if not free.any():
+            return math.inf  # nothing integrates freely: every step is stable
+        lam_max = float(lam[free].max())
         dt = 2.0 / math.sqrt(lam_max)
         if isinstance(self.bond_law, ViscoelasticBond) and self.bond_law.damping_N_s_m > 0.0:
             # Dashpots (same pattern as the springs, c_b = ratio k_b): 2 zeta omega_max <= ratio lambda_max,
