@@ -49,6 +49,33 @@ def scatter_bond_force(
 
 
 @wp.func
+def fail_or_apply(
+    b: wp.int32,
+    failed: wp.bool,
+    update_failure: wp.int32,
+    force_N: wp.float64,
+    sim_step: wp.array(dtype=wp.int32),
+    bond_broken_step_out: wp.array(dtype=wp.int32),
+    bond_failure_force_out: wp.array(dtype=wp.float64),
+    node_force: wp.array(dtype=wp.vec3d),
+    i: wp.int32,
+    j: wp.int32,
+    delta: wp.vec3d,
+    length: wp.float64,
+) -> wp.bool:
+    """Record the failure of bond b (and apply no force) or apply its force; True if it failed now.
+
+    In measure mode (update_failure = 0) nothing fails: the force is applied.
+    """
+    if failed and update_failure != 0:
+        bond_broken_step_out[b] = sim_step[0]
+        bond_failure_force_out[b] = force_N
+        return True
+    scatter_bond_force(node_force, i, j, delta, length, force_N)
+    return False
+
+
+@wp.func
 def carry_failure(
     b: wp.int32,
     update_failure: wp.int32,
@@ -98,12 +125,8 @@ def bond_forces_elastic(
     if not bond_carries_load(stretch, compression) or length <= wp.float64(0.0):
         return
     force_N = bond_stiffness[b] * stretch
-    if force_N > bond_break_force[b]:
-        if update_failure != 0:
-            bond_broken_step_out[b] = sim_step[0]
-            bond_failure_force_out[b] = force_N
-            return
-    scatter_bond_force(node_force, ij[0], ij[1], delta, length, force_N)
+    fail_or_apply(b, force_N > bond_break_force[b], update_failure, force_N, sim_step,
+                  bond_broken_step_out, bond_failure_force_out, node_force, ij[0], ij[1], delta, length)  # fmt: skip
 
 
 @wp.kernel
@@ -166,13 +189,9 @@ def bond_forces_elastoplastic(
             rest = length - force_N / k
             if update_failure != 0:
                 bond_rest_length_out[b] = rest
-    total_strain = (length - length0) / length0
-    if force_N > bond_break_force[b] or total_strain > bond_break_strain[b]:
-        if update_failure != 0:
-            bond_broken_step_out[b] = sim_step[0]
-            bond_failure_force_out[b] = force_N
-            return
-    scatter_bond_force(node_force, ij[0], ij[1], delta, length, force_N)
+    failed = force_N > bond_break_force[b] or (length - length0) / length0 > bond_break_strain[b]
+    fail_or_apply(b, failed, update_failure, force_N, sim_step,
+                  bond_broken_step_out, bond_failure_force_out, node_force, ij[0], ij[1], delta, length)  # fmt: skip
 
 
 @wp.kernel
@@ -239,13 +258,9 @@ def bond_forces_viscoelastic(
         force_N = wp.float64(0.0)
     if update_failure != 0:
         bond_maxwell_force_out[b] = f_maxwell
-    if force_N > bond_break_force[b]:
-        if update_failure != 0:
-            bond_broken_step_out[b] = sim_step[0]
-            bond_failure_force_out[b] = force_N
-            bond_maxwell_force_out[b] = wp.float64(0.0)
-            return
-    scatter_bond_force(node_force, ij[0], ij[1], delta, length, force_N)
+    if fail_or_apply(b, force_N > bond_break_force[b], update_failure, force_N, sim_step,
+                     bond_broken_step_out, bond_failure_force_out, node_force, ij[0], ij[1], delta, length):  # fmt: skip
+        bond_maxwell_force_out[b] = wp.float64(0.0)
 
 
 @wp.kernel

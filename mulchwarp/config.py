@@ -195,6 +195,24 @@ class FilmRunConfig:
             return None
         return StrengthScatter(self.weibull_modulus, self.seed)
 
+    def model_builder(self, film, width_m: float):
+        """A ModelBuilder for ``film`` with this config's material, bond law (calibrated for width_m) and modifiers."""
+        from .model import ModelBuilder
+
+        builder = ModelBuilder(film, self.material(), self.make_bond_law(width_m), mass_scale=self.mass_scale)
+        builder.anisotropy = self.anisotropy()
+        builder.strength_scatter = self.strength_scatter()
+        return builder
+
+    def solver_and_dt(self, model):
+        """The Solver for ``model`` (this config's damping) and the checked time step [s]."""
+        from .solver import Solver
+
+        solver = Solver(model, damping=self.damping)
+        dt = self.dt_s if self.dt_s is not None else self.dt_safety * solver.stable_dt_s
+        model.check_time_step(dt)
+        return solver, dt
+
 
 T = typing.TypeVar("T")
 

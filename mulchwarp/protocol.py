@@ -22,7 +22,6 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -416,3 +415,52 @@ def common_summary(result: ProtocolResult, model: Model, peak_force_N: float, re
         "inputs": resolved,
         "run_folder": str(out),
     }
+
+
+@dataclasses.dataclass
+class ProtocolSetup:
+    """Everything a protocol's ``build`` makes: config, film, model, solver, control, spec."""
+
+    config: object
+    film: object
+    model: Model
+    solver: Solver
+    control: Control
+    spec: ProtocolSpec
+
+
+def resolved_inputs(setup: ProtocolSetup, title: str) -> dict:
+    """Every input of a run in SI, plus the derived numerics (dt, limits, counts)."""
+    m, spec = setup.model, setup.spec
+    return {
+        "protocol": title,
+        "config": dataclasses.asdict(setup.config),
+        "bond_law": m.bond_law.parameters(),
+        "dt_s": spec.dt_s,
+        "stable_dt_s": setup.solver.stable_dt_s,
+        "clamp_velocity_simulated_m_s": {k: list(v) for k, v in spec.clamp_velocity_m_s.items()},
+        "node_count": m.node_count,
+        "bond_count": m.bond_count,
+        "facet_count": m.facet_count,
+        "total_mass_kg": m.total_mass_kg,
+    }
+
+
+def run_and_report(setup: ProtocolSetup, title: str, summarize, write_pictures, out_dir=None, reference=None,
+                   write_usd: bool = True, progress=None) -> dict:  # fmt: skip
+    """Run a built protocol into a run folder: resolved config, curve, USD, summary, pictures."""
+    from .outputs import new_run_dir
+
+    name = setup.spec.name
+    if reference is not None and not Path(reference).exists():
+        raise InputError(f"reference file {str(reference)!r} does not exist")
+    out = Path(out_dir) if out_dir is not None else new_run_dir(name)
+    out.mkdir(parents=True, exist_ok=True)
+    resolved = resolved_inputs(setup, title)
+    write_json_atomic(out / "config.resolved.json", resolved)
+    usd_path = out / f"{name}.usdc" if write_usd else None
+    result = run_protocol(setup.spec, out, usd_path=usd_path, usd_metadata={"protocol": name, "inputs": resolved}, progress=progress)
+    summary = summarize(setup, result, resolved, reference, out)
+    write_json_atomic(out / "summary.json", summary)
+    write_pictures(setup, result, summary, out)
+    return summary

@@ -26,10 +26,8 @@ from .cliargs import POS
 from .config import FilmRunConfig
 from .errors import InputError, require_finite_positive
 from .film import rectangle_film
-from .model import ModelBuilder
-from .outputs import new_run_dir, pick_frames, plot_broken_bonds, plot_curve, plot_morphology
-from .protocol import ProtocolSpec, common_summary, compare_reference, run_protocol, write_json_atomic
-from .solver import Solver
+from .outputs import pick_frames, plot_broken_bonds, plot_curve, plot_morphology
+from .protocol import ProtocolSetup, ProtocolSpec, common_summary, compare_reference, run_and_report
 
 log = logging.getLogger(__name__)
 
@@ -77,14 +75,7 @@ TEAR_FLAGS = (
 )
 
 
-@dataclasses.dataclass
-class TearSetup:
-    config: TearConfig
-    film: object
-    model: object
-    solver: Solver
-    control: object
-    spec: ProtocolSpec
+TearSetup = ProtocolSetup  # what build() returns
 
 
 def build(config: TearConfig | None = None) -> TearSetup:
@@ -92,16 +83,12 @@ def build(config: TearConfig | None = None) -> TearSetup:
     cfg = config or TearConfig()
     y_slit = 0.5 * cfg.width_m
     film = rectangle_film(cfg.width_m, cfg.length_m, cfg.spacing_m, cfg.topology).cut((0.0, y_slit), (cfg.slit_length_m, y_slit))
-    builder = ModelBuilder(film, cfg.material(), cfg.make_bond_law(cfg.width_m), mass_scale=cfg.mass_scale)
-    builder.anisotropy = cfg.anisotropy()
-    builder.strength_scatter = cfg.strength_scatter()
+    builder = cfg.model_builder(film, cfg.width_m)
     upper, lower = leg_nodes(film, cfg)
     builder.add_clamp("upper_leg", upper, "xyz")
     builder.add_clamp("lower_leg", lower, "xyz")
     model = builder.finalize(cfg.device)
-    solver = Solver(model, damping=cfg.damping)
-    dt = cfg.dt_s if cfg.dt_s is not None else cfg.dt_safety * solver.stable_dt_s
-    model.check_time_step(dt)
+    solver, dt = cfg.solver_and_dt(model)
     v = 0.5 * cfg.pull_speed_m_s * cfg.speedup
     tracker = TearTracker(film, cfg)
     spec = ProtocolSpec(
@@ -119,7 +106,7 @@ def build(config: TearConfig | None = None) -> TearSetup:
         usd_every=cfg.usd_every,
         columns={"torn_length_m": tracker.torn_length, "tear_deviation_m": tracker.deviation},
     )
-    return TearSetup(cfg, film, model, solver, spec.control, spec)
+    return ProtocolSetup(cfg, film, model, solver, spec.control, spec)
 
 
 def leg_nodes(film, cfg: TearConfig):
@@ -155,28 +142,9 @@ class TearTracker:
 
 def run(config: TearConfig | None = None, out_dir=None, reference=None, write_usd: bool = True, progress=None) -> dict:
     """Run the trouser tear test, write the run folder, return the summary dict."""
-    cfg = config or TearConfig()
-    setup = build(cfg)
-    if reference is not None and not Path(reference).exists():
-        raise InputError(f"reference file {str(reference)!r} does not exist")
-    out = Path(out_dir) if out_dir is not None else new_run_dir("tear")
-    out.mkdir(parents=True, exist_ok=True)
-    resolved = {
-        "protocol": "trouser tear (GB/T 16578-2008 / ISO 6383-1, paper section 6.2)",
-        "config": dataclasses.asdict(cfg),
-        "bond_law": setup.model.bond_law.parameters(),
-        "dt_s": setup.spec.dt_s,
-        "stable_dt_s": setup.solver.stable_dt_s,
-        "node_count": setup.model.node_count,
-        "bond_count": setup.model.bond_count,
-    }
-    write_json_atomic(out / "config.resolved.json", resolved)
-    usd_path = out / "tear.usdc" if write_usd else None
-    result = run_protocol(setup.spec, out, usd_path=usd_path, usd_metadata={"protocol": "tear", "inputs": resolved}, progress=progress)
-    summary = summarize(setup, result, resolved, reference, out)
-    write_json_atomic(out / "summary.json", summary)
-    write_pictures(setup, result, summary, out)
-    return summary
+    setup = build(config or TearConfig())
+    return run_and_report(setup, "trouser tear (GB/T 16578-2008 / ISO 6383-1, paper section 6.2)", summarize,
+                          write_pictures, out_dir, reference, write_usd, progress)  # fmt: skip
 
 
 def count_force_drops(force_N: np.ndarray, rel_drop: float = 0.05) -> int:

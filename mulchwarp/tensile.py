@@ -18,20 +18,11 @@ import numpy as np
 from .calibration import model_pull_stiffness
 from .cliargs import POS
 from .config import FilmRunConfig
-from .errors import InputError, require_finite_positive
+from .errors import require_finite_positive
 from .film import rectangle_film
 from .material import strip_stiffness
-from .model import ModelBuilder
-from .outputs import new_run_dir, pick_frames, plot_curve, plot_morphology
-from .protocol import (
-    ProtocolSpec,
-    common_summary,
-    compare_reference,
-    initial_stiffness,
-    run_protocol,
-    write_json_atomic,
-)
-from .solver import Solver
+from .outputs import pick_frames, plot_curve, plot_morphology
+from .protocol import ProtocolSetup, ProtocolSpec, common_summary, compare_reference, initial_stiffness, run_and_report
 
 log = logging.getLogger(__name__)
 
@@ -63,31 +54,18 @@ TENSILE_FLAGS = (
 )
 
 
-@dataclasses.dataclass
-class TensileSetup:
-    """Everything built for a tensile run."""
-
-    config: TensileConfig
-    film: object
-    model: object
-    solver: Solver
-    control: object
-    spec: ProtocolSpec
+TensileSetup = ProtocolSetup  # what build() returns
 
 
 def build(config: TensileConfig | None = None) -> TensileSetup:
     """Build the strip, its clamps, the model, solver and protocol spec (nothing runs)."""
     cfg = config or TensileConfig()
     film = rectangle_film(cfg.width_m, cfg.length_m, cfg.spacing_m, cfg.topology)
-    builder = ModelBuilder(film, cfg.material(), cfg.make_bond_law(cfg.width_m), mass_scale=cfg.mass_scale)
-    builder.anisotropy = cfg.anisotropy()
-    builder.strength_scatter = cfg.strength_scatter()
+    builder = cfg.model_builder(film, cfg.width_m)
     builder.add_clamp("fixed", film.nodes_in_box(hi=(0.0, None, None)), "xyz")
     builder.add_clamp("moving", film.nodes_in_box(lo=(cfg.length_m, None, None)), "xyz")
     model = builder.finalize(cfg.device)
-    solver = Solver(model, damping=cfg.damping)
-    dt = cfg.dt_s if cfg.dt_s is not None else cfg.dt_safety * solver.stable_dt_s
-    model.check_time_step(dt)
+    solver, dt = cfg.solver_and_dt(model)
     speed = cfg.pull_speed_m_s * cfg.speedup
     control = model.control()
     widths = _ColumnWidths(film, cfg.length_m)
@@ -106,7 +84,7 @@ def build(config: TensileConfig | None = None) -> TensileSetup:
         usd_every=cfg.usd_every,
         columns={"mid_width_ratio": widths.mid_ratio, "min_width_ratio": widths.min_ratio},
     )
-    return TensileSetup(cfg, film, model, solver, control, spec)
+    return ProtocolSetup(cfg, film, model, solver, control, spec)
 
 
 class _ColumnWidths:
@@ -141,36 +119,9 @@ class _ColumnWidths:
 
 def run(config: TensileConfig | None = None, out_dir=None, reference=None, write_usd: bool = True, progress=None) -> dict:
     """Run the tensile test, write the run folder, return the summary dict."""
-    cfg = config or TensileConfig()
-    setup = build(cfg)
-    if reference is not None and not Path(reference).exists():
-        raise InputError(f"reference file {str(reference)!r} does not exist")
-    out = Path(out_dir) if out_dir is not None else new_run_dir("tensile")
-    out.mkdir(parents=True, exist_ok=True)
-    resolved = resolved_inputs(setup)
-    write_json_atomic(out / "config.resolved.json", resolved)
-    usd_path = out / "tensile.usdc" if write_usd else None
-    result = run_protocol(setup.spec, out, usd_path=usd_path, usd_metadata={"protocol": "tensile", "inputs": resolved}, progress=progress)
-    summary = summarize(setup, result, resolved, reference, out)
-    write_json_atomic(out / "summary.json", summary)
-    write_pictures(setup, result, summary, out)
-    return summary
-
-
-def resolved_inputs(setup: TensileSetup) -> dict:
-    m, spec = setup.model, setup.spec
-    return {
-        "protocol": "tensile (GB/T 13022-1991, paper section 6.1)",
-        "config": dataclasses.asdict(setup.config),
-        "bond_law": m.bond_law.parameters(),
-        "dt_s": spec.dt_s,
-        "stable_dt_s": setup.solver.stable_dt_s,
-        "pull_speed_simulated_m_s": spec.separation_speed_m_s,
-        "node_count": m.node_count,
-        "bond_count": m.bond_count,
-        "facet_count": m.facet_count,
-        "total_mass_kg": m.total_mass_kg,
-    }
+    setup = build(config or TensileConfig())
+    return run_and_report(setup, "tensile (GB/T 13022-1991, paper section 6.1)", summarize, write_pictures,
+                          out_dir, reference, write_usd, progress)  # fmt: skip
 
 
 def summarize(setup: TensileSetup, result, resolved: dict, reference, out: Path) -> dict:

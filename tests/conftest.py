@@ -30,3 +30,42 @@ def strip_model(width_m=0.004, length_m=0.012, spacing_m=1e-3, topology="symmetr
 def make_strip():
     """Factory fixture: ``make_strip(**kwargs)`` builds a clamped strip model (see strip_model)."""
     return strip_model
+
+
+class Truss:
+    """Independent small-strain reference: 2D truss stiffness of axial springs, and a prescribed-displacement solve."""
+
+    @staticmethod
+    def stiffness(pos_m, bonds, k_per_bond):
+        from scipy.sparse import coo_matrix
+
+        P = np.asarray(pos_m)[:, :2]
+        n = P.shape[0]
+        k_per_bond = np.broadcast_to(np.asarray(k_per_bond, dtype=float), (len(bonds),))
+        rows, cols, vals = [], [], []
+        for b, (i, j) in enumerate(bonds):
+            e = (P[j] - P[i]) / np.linalg.norm(P[j] - P[i])
+            ke = k_per_bond[b] * np.outer(e, e)
+            for p, q, s in ((i, i, 1), (j, j, 1), (i, j, -1), (j, i, -1)):
+                for a in range(2):
+                    for c in range(2):
+                        rows.append(2 * p + a)
+                        cols.append(2 * q + c)
+                        vals.append(s * ke[a, c])
+        return coo_matrix((vals, (rows, cols)), shape=(2 * n, 2 * n)).tocsr()
+
+    @staticmethod
+    def solve(K, prescribed, values):
+        """Displacements with DOFs ``prescribed`` (bool mask) set to ``values``; returns (u, K u)."""
+        from scipy.sparse.linalg import spsolve
+
+        u = np.where(prescribed, values, 0.0).astype(float)
+        free = ~prescribed
+        u[free] = spsolve(K[free][:, free].tocsc(), -K[free][:, prescribed] @ u[prescribed])
+        return u, K @ u
+
+
+@pytest.fixture
+def truss():
+    """The independent truss reference (:class:`Truss`)."""
+    return Truss

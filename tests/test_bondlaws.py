@@ -5,8 +5,6 @@ import math
 import numpy as np
 import pytest
 import warp as wp
-from scipy.sparse import coo_matrix
-from scipy.sparse.linalg import spsolve
 
 import mulchwarp as mw
 from mulchwarp import kernels, tensile
@@ -115,36 +113,23 @@ def test_viscoelastic_response_depends_on_speed():
     assert forces[1] > forces[0] * 1.2
 
 
-def _strip_pull(film, k_per_bond, axis):
-    """Independent static solve: both ends (along ``axis``) pulled by 1, everything else free (free-edge strip)."""
-    P, B, n = film.node_pos_m[:, :2], film.bond_nodes, film.node_count
-    rows, cols, vals = [], [], []
-    for b, (i, j) in enumerate(B):
-        e = (P[j] - P[i]) / np.linalg.norm(P[j] - P[i])
-        ke = k_per_bond[b] * np.outer(e, e)
-        for p, q, s in ((i, i, 1), (j, j, 1), (i, j, -1), (j, i, -1)):
-            for a in range(2):
-                for c in range(2):
-                    rows.append(2 * p + a)
-                    cols.append(2 * q + c)
-                    vals.append(s * ke[a, c])
-    K = coo_matrix((vals, (rows, cols)), shape=(2 * n, 2 * n)).tocsr()
+def _strip_pull(truss, film, k_per_bond, axis):
+    """Independent static solve: both ends (along ``axis``) pulled apart by 1, all else free; membrane modulus E D [N/m]."""
+    P, n = film.node_pos_m[:, :2], film.node_count
     lo, hi = P[:, axis].min(), P[:, axis].max()
     start, end = np.flatnonzero(P[:, axis] <= lo + 1e-12), np.flatnonzero(P[:, axis] >= hi - 1e-12)
     pres = np.zeros(2 * n, bool)
-    u = np.zeros(2 * n)
+    val = np.zeros(2 * n)
     pres[2 * start + axis] = pres[2 * end + axis] = True
     pres[2 * start[0] + 1 - axis] = True
-    u[2 * end + axis] = 1.0
-    free = ~pres
-    u[free] = spsolve(K[free][:, free].tocsc(), -K[free][:, pres] @ u[pres])
-    force = (K @ u)[2 * end + axis].sum()
+    val[2 * end + axis] = 1.0
+    _, f = truss.solve(truss.stiffness(P, film.bond_nodes, k_per_bond), pres, val)
     length, width = hi - lo, P[:, 1 - axis].max() - P[:, 1 - axis].min()
-    return force * length / width  # membrane modulus E D [N/m]
+    return f[2 * end + axis].sum() * length / width
 
 
 @pytest.mark.parametrize("ratio", [0.6, 1.5])
-def test_anisotropic_moduli_match_targets(ratio):
+def test_anisotropic_moduli_match_targets(truss, ratio):
     """MD (x) and TD (y) strips of the anisotropic lattice: E_MD kept, E_TD = ratio x E_MD, within 2%."""
     k = 43.3
     cfg = FilmRunConfig(td_stiffness_ratio=ratio, compression=True)
@@ -155,7 +140,7 @@ def test_anisotropic_moduli_match_targets(ratio):
         b = mw.ModelBuilder(film, cfg.material(), mw.ElasticBond(k, compression=True))
         b.anisotropy = None if name == "iso" else cfg.anisotropy()
         model = b.finalize("cpu")
-        moduli[name] = _strip_pull(film, model.bond_stiffness_np, axis)
+        moduli[name] = _strip_pull(truss, film, model.bond_stiffness_np, axis)
     assert moduli["md"] == pytest.approx(moduli["iso"], rel=0.02)
     assert moduli["td"] / moduli["md"] == pytest.approx(ratio, rel=0.02)
 

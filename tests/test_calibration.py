@@ -1,9 +1,6 @@
 """Calibration: the paper's Eq. 18, the exact lattice formula against an independent static solve."""
 
 import numpy as np
-import pytest
-from scipy.sparse import coo_matrix
-from scipy.sparse.linalg import spsolve
 
 import mulchwarp as mw
 from mulchwarp.calibration import static_pull_stiffness
@@ -14,31 +11,19 @@ def test_paper_eq18_gives_43_3():
     assert round(mw.paper_bond_stiffness(6.82e6, 1e-5, 1e-3, 0.02), 1) == 43.3
 
 
-def _free_edge_pull(film, k):
+def _free_edge_pull(truss, film, k):
     """Independent static solve: end rows pulled along x by 1, everything else free (one node pinned in y)."""
-    P, B, n = film.node_pos_m[:, :2], film.bond_nodes, film.node_count
-    rows, cols, vals = [], [], []
-    for i, j in B:
-        e = (P[j] - P[i]) / np.linalg.norm(P[j] - P[i])
-        ke = k * np.outer(e, e)
-        for p, q, s in ((i, i, 1), (j, j, 1), (i, j, -1), (j, i, -1)):
-            for a in range(2):
-                for c in range(2):
-                    rows.append(2 * p + a)
-                    cols.append(2 * q + c)
-                    vals.append(s * ke[a, c])
-    K = coo_matrix((vals, (rows, cols)), shape=(2 * n, 2 * n)).tocsr()
+    P, n = film.node_pos_m, film.node_count
     L = P[:, 0].max()
     left = np.flatnonzero(P[:, 0] <= 1e-12)
     right = np.flatnonzero(P[:, 0] >= L - 1e-12)
     pres = np.zeros(2 * n, bool)
-    u = np.zeros(2 * n)
+    val = np.zeros(2 * n)
     pres[2 * left] = pres[2 * right] = True
     pres[2 * left[0] + 1] = True  # stop rigid motion in y
-    u[2 * right] = 1.0
-    free = ~pres
-    u[free] = spsolve(K[free][:, free].tocsc(), -K[free][:, pres] @ u[pres])
-    return (K @ u)[2 * right].sum(), u.reshape(n, 2)
+    val[2 * right] = 1.0
+    u, f = truss.solve(truss.stiffness(P, film.bond_nodes, k), pres, val)
+    return f[2 * right].sum(), u.reshape(n, 2)
 
 
 def _mid_width_strain(film, disp):
@@ -48,13 +33,13 @@ def _mid_width_strain(film, disp):
     return (disp[top, 1] - disp[bottom, 1]) / (P[top, 1] - P[bottom, 1])
 
 
-def test_lattice_formula_matches_static_solve_of_symmetric_strip():
+def test_lattice_formula_matches_static_solve_of_symmetric_strip(truss):
     """Symmetric lattice, compression bonds, free edges: F = k u eps (4N/3 + 1), Poisson 1/3 (to the O(u/L) corner effect)."""
     W, u, k = 0.02, 1e-3, 43.3
     errors = []
     for L in (0.06, 0.24):
         film = mw.rectangle_film(W, L, u, "symmetric")
-        force, disp = _free_edge_pull(film, k)
+        force, disp = _free_edge_pull(truss, film, k)
         errors.append(force / mw.strip_stiffness(k, u, W, L, "symmetric", True) - 1.0)
         eps = 1.0 / L
         np.testing.assert_allclose(-_mid_width_strain(film, disp) / eps, mw.lattice_poisson_ratio("symmetric", True), rtol=2e-3)
@@ -62,15 +47,15 @@ def test_lattice_formula_matches_static_solve_of_symmetric_strip():
     assert abs(errors[1]) < 0.3 * abs(errors[0])  # an end effect: shrinks like u/L
     # lattice_bond_stiffness inverts the formula: the long strip then has modulus E
     film = mw.rectangle_film(W, 0.24, u, "symmetric")
-    f_exact, _ = _free_edge_pull(film, mw.lattice_bond_stiffness(6.82e6, 1e-5, u, W, "symmetric", True))
+    f_exact, _ = _free_edge_pull(truss, film, mw.lattice_bond_stiffness(6.82e6, 1e-5, u, W, "symmetric", True))
     np.testing.assert_allclose(f_exact, 6.82e6 * 1e-5 * W / 0.24, rtol=1e-3)
 
 
-def test_lattice_formula_asymmetric_free_shear():
+def test_lattice_formula_asymmetric_free_shear(truss):
     """Asymmetric lattice, free edges and free shear: only the N + 1 axial rows carry load."""
     W, L, u, k = 0.01, 0.03, 1e-3, 43.3
     film = mw.rectangle_film(W, L, u, "asymmetric")
-    force, _ = _free_edge_pull(film, k)
+    force, _ = _free_edge_pull(truss, film, k)
     np.testing.assert_allclose(force, mw.strip_stiffness(k, u, W, L, "asymmetric", True), rtol=1e-6)
 
 

@@ -4,9 +4,6 @@ import math
 
 import numpy as np
 import pytest
-import warp as wp
-from scipy.sparse import coo_matrix
-from scipy.sparse.linalg import spsolve
 
 import mulchwarp as mw
 
@@ -113,7 +110,7 @@ def test_undamped_spring_conserves_energy():
     assert drift < 0.002
 
 
-def test_stable_limit_is_safe_tight_and_enforced(make_strip):
+def test_stable_limit_is_safe_tight_and_enforced(make_strip, truss):
     """The reported dt limit is below the exact 2/omega_max (eigen solve) but within 1.6x of it; above it is refused."""
     model = make_strip(compression=True)
     limit = model.stable_time_step()
@@ -122,13 +119,8 @@ def test_stable_limit_is_safe_tight_and_enforced(make_strip):
     model.check_time_step(0.99 * limit)
     # Exact omega_max of the free in-plane DOFs: K from the bonds, M lumped.
     film = model.film
-    P, B, n = film.node_pos_m[:, :2], film.bond_nodes, film.node_count
-    K = np.zeros((2 * n, 2 * n))
-    for i, j in B:
-        e = (P[j] - P[i]) / np.linalg.norm(P[j] - P[i])
-        ke = 43.3 * np.outer(e, e)
-        for p, q, sgn in ((i, i, 1), (j, j, 1), (i, j, -1), (j, i, -1)):
-            K[2 * p : 2 * p + 2, 2 * q : 2 * q + 2] += sgn * ke
+    n = film.node_count
+    K = truss.stiffness(film.node_pos_m, film.bond_nodes, 43.3).toarray()
     free = np.repeat(model.node_dof_locked_np == 0, 2)
     minv = np.repeat(1.0 / np.sqrt(model.node_mass_np), 2)
     A = (minv[:, None] * K * minv[None, :])[free][:, free]
@@ -166,41 +158,28 @@ def test_divergence_is_detected_with_step(make_strip):
     assert info.value.step > 0
 
 
-def _static_stiffness(film, k, fixed, moving):
-    """Independent static solve: 2D truss stiffness, clamps fixed in-plane, unit pull along x."""
-    P, B = film.node_pos_m[:, :2], film.bond_nodes
-    n = len(P)
-    rows, cols, vals = [], [], []
-    for b, (i, j) in enumerate(B):
-        e = P[j] - P[i]
-        e = e / np.linalg.norm(e)
-        ke = k * np.outer(e, e)
-        for p, q, s in ((i, i, 1), (j, j, 1), (i, j, -1), (j, i, -1)):
-            for a in range(2):
-                for c in range(2):
-                    rows.append(2 * p + a)
-                    cols.append(2 * q + c)
-                    vals.append(s * ke[a, c])
-    K = coo_matrix((vals, (rows, cols)), shape=(2 * n, 2 * n)).tocsr()
-    u = np.zeros(2 * n)
+def _static_stiffness(truss, film, k, fixed, moving):
+    """Independent static solve: clamps fixed in-plane, unit pull of the moving clamp along x."""
+    K = truss.stiffness(film.node_pos_m, film.bond_nodes, k)
+    n = film.node_count
     pres = np.zeros(2 * n, bool)
     for nodes in (fixed, moving):
         pres[2 * nodes] = pres[2 * nodes + 1] = True
-    u[2 * moving] = 1.0
-    free = ~pres
-    u[free] = spsolve(K[free][:, free].tocsc(), -K[free][:, pres] @ u[pres])
-    return (K @ u)[2 * moving].sum()
+    val = np.zeros(2 * n)
+    val[2 * moving] = 1.0
+    _, f = truss.solve(K, pres, val)
+    return f[2 * moving].sum()
 
 
 @pytest.mark.parametrize("topology", ["symmetric", "asymmetric"])
-def test_small_strain_stiffness_matches_static_solve(make_strip, topology):
+def test_small_strain_stiffness_matches_static_solve(make_strip, truss, topology):
     """Paper strip (20 x 60 mm, u = 1 mm, k = 43.3 N/m), compression bonds: slow pull slope = static solve within 1%."""
     model = make_strip(width_m=0.02, length_m=0.06, topology=topology, compression=True)
     v = 0.01
     _, _, rows, dt = _pull(model, v, 8000, damping=0.3, every=400)
     half = rows[len(rows) // 2 :]
     slope = np.polyfit(half[:, 0], half[:, 1], 1)[0]
-    static = _static_stiffness(model.film, 43.3, model.clamp_nodes["fixed"], model.clamp_nodes["moving"])
+    static = _static_stiffness(truss, model.film, 43.3, model.clamp_nodes["fixed"], model.clamp_nodes["moving"])
     assert rows[-1, 0] / 0.06 < 0.01  # small strain
     assert abs(slope / static - 1.0) < 0.01
     # forces balance between the clamps in the quasi-static pull (on average over the elastic waves)

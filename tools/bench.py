@@ -18,7 +18,6 @@ import os
 import platform
 import time
 
-import numpy as np
 import warp as wp
 
 import mulchwarp as mw
