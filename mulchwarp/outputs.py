@@ -73,10 +73,16 @@ def plot_morphology(path, film, frames, title: str, view=(0, 1), strain_max=None
     lo = np.min([f.node_pos_m.min(axis=0) for f in frames], axis=0)
     hi = np.max([f.node_pos_m.max(axis=0) for f in frames], axis=0)
     aspect = (hi[b] - lo[b] + 2e-3) / max(hi[a] - lo[a] + 2e-3, 1e-9)
-    panel_w = 7.5
-    panel_h = float(np.clip(panel_w * aspect, 0.9, 6.0))
-    fig, axes = plt.subplots(len(frames), 1, figsize=(panel_w + 1.5, panel_h * len(frames) + 0.9), squeeze=False)
-    axes = axes[:, 0]
+    if aspect > 0.8:  # tall panels side by side
+        panel_h = 5.0
+        panel_w = float(np.clip(panel_h / aspect, 1.5, 5.0))
+        fig, axes = plt.subplots(1, len(frames), figsize=(panel_w * len(frames) + 1.5, panel_h + 1.0), squeeze=False)
+        axes = axes[0, :]
+    else:  # wide panels stacked
+        panel_w = 7.5
+        panel_h = float(np.clip(panel_w * aspect, 0.9, 6.0))
+        fig, axes = plt.subplots(len(frames), 1, figsize=(panel_w + 1.5, panel_h * len(frames) + 0.9), squeeze=False)
+        axes = axes[:, 0]
     smax = strain_max
     if smax is None:
         vals = [f.bond_strain[f.bond_intact] for f in frames if f.bond_intact.any()]
@@ -94,8 +100,8 @@ def plot_morphology(path, film, frames, title: str, view=(0, 1), strain_max=None
         ax.set_aspect("equal")
         ax.set_title(f.label or f"elongation {100 * f.elongation:.0f}%", fontsize=8)
         ax.set_ylabel("xyz"[b] + " [mm]", fontsize=8)
+        ax.set_xlabel("xyz"[a] + " [mm]", fontsize=8)
         ax.tick_params(labelsize=7)
-    axes[-1].set_xlabel("xyz"[a] + " [mm]", fontsize=8)
     fig.suptitle(title, fontsize=10)
     if lc is not None:
         cb = fig.colorbar(lc, ax=list(axes), shrink=0.8)

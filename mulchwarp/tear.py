@@ -147,7 +147,7 @@ def run(config: TearConfig | None = None, out_dir=None, reference=None, write_us
                           write_pictures, out_dir, reference, write_usd, progress)  # fmt: skip
 
 
-def count_force_drops(force_N: np.ndarray, rel_drop: float = 0.05) -> int:
+def count_force_drops(force_N: np.ndarray, rel_drop: float = 0.02) -> int:
     """Saw-tooth teeth: falls of more than ``rel_drop`` x peak from a running local maximum."""
     if force_N.size < 2:
         return 0

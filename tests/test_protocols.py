@@ -154,3 +154,13 @@ def test_small_tear_follows_the_slit_and_torn_length_grows(tmp_path):
     first = summary["first_break"]["rest_midpoint_m"]
     assert abs(first[0] - 0.02) <= 0.002 and abs(first[1] - 0.01) <= 0.002  # at the slit tip
     assert summary["force_drops"] >= 2
+
+
+def test_count_force_drops_on_a_synthetic_saw_tooth():
+    """count_force_drops counts each fall of a saw-tooth, not the noise below the threshold."""
+    t = np.linspace(0.0, 10.0, 2000, endpoint=False)
+    saw = 1.0 + 0.1 * (t % 1.0)  # 10 teeth, 9 falls of 0.1 inside the range
+    assert tear.count_force_drops(saw) == 9
+    noisy = saw + 0.001 * np.sin(300 * t)
+    assert tear.count_force_drops(noisy) == 9
+    assert tear.count_force_drops(np.linspace(0, 1, 50)) == 0
