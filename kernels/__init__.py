@@ -13,6 +13,7 @@ from .bonds import (
     bond_forces_viscoelastic,
     bond_measure,
 )
+from . import bonds, nodes
 from .nodes import group_force_sum, node_integrate, node_measure
 
 __all__ = [

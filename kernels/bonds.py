@@ -21,6 +21,9 @@ Units: positions [m], lengths [m], stiffness [N/m], forces [N], energy [J].
 
 import warp as wp
 
+# Forward only: no adjoints are needed, and skipping them halves the compile time.
+wp.set_module_options({"enable_backward": False})
+
 # Bond law identifiers (must match mulchwarp.bondlaw).
 LAW_ELASTIC = wp.constant(0)
 LAW_ELASTOPLASTIC = wp.constant(1)

@@ -10,6 +10,9 @@ Units: positions [m], velocities [m/s], forces [N], masses [kg], time [s].
 
 import warp as wp
 
+# Forward only: no adjoints are needed, and skipping them halves the compile time.
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.func
 def cundall_damped(force_N: wp.float64, vel: wp.float64, damping: wp.float64) -> wp.float64:

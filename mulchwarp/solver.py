@@ -175,7 +175,10 @@ class Solver:
         if graph is None:
             if len(self._graphs) > 8:
                 self._graphs.clear()
-            with wp.ScopedCapture(device=self.model.device, force_module_load=True) as capture:
+            # Load (compile) our kernel modules first; force_module_load would compile every Warp module.
+            for module in (kernels.bonds, kernels.nodes):
+                wp.load_module(module, device=self.model.device)
+            with wp.ScopedCapture(device=self.model.device, force_module_load=False) as capture:
                 for _ in range(self.graph_steps):
                     self.step(state, state, control, dt)
             graph = self._graphs[key] = (capture.graph, state, control)
