@@ -99,9 +99,7 @@ def carry_failure(
 def bond_forces_elastic(
     # model
     bond_nodes: wp.array(dtype=wp.vec2i),
-    bond_rest_length: wp.array(dtype=wp.float64),
-    bond_stiffness: wp.array(dtype=wp.float64),
-    bond_break_force: wp.array(dtype=wp.float64),
+    bond_params: wp.array(dtype=wp.vec3d),
     compression: wp.int32,
     update_failure: wp.int32,
     # state in
@@ -114,7 +112,11 @@ def bond_forces_elastic(
     bond_failure_force_out: wp.array(dtype=wp.float64),
     node_force: wp.array(dtype=wp.vec3d),
 ):
-    """Linear-elastic brittle bond (the paper's law), launched over bonds."""
+    """Linear-elastic brittle bond (the paper's law), launched over bonds.
+
+    ``bond_params[b]`` = (rest length [m], stiffness [N/m], breaking force [N]), packed so
+    the hot loop reads one stream instead of three.
+    """
     b = wp.tid()
     broken = carry_failure(
         b, update_failure, bond_broken_step_in, bond_failure_force_in, bond_broken_step_out, bond_failure_force_out
@@ -122,13 +124,14 @@ def bond_forces_elastic(
     if broken >= 0:
         return
     ij = bond_nodes[b]
+    params = bond_params[b]
     delta = node_pos[ij[1]] - node_pos[ij[0]]
     length = wp.length(delta)
-    stretch = length - bond_rest_length[b]
+    stretch = length - params[0]
     if not bond_carries_load(stretch, compression) or length <= wp.float64(0.0):
         return
-    force_N = bond_stiffness[b] * stretch
-    fail_or_apply(b, force_N > bond_break_force[b], update_failure, force_N, sim_step,
+    force_N = params[1] * stretch
+    fail_or_apply(b, force_N > params[2], update_failure, force_N, sim_step,
                   bond_broken_step_out, bond_failure_force_out, node_force, ij[0], ij[1], delta, length)  # fmt: skip
 
 

@@ -142,6 +142,9 @@ class Model:
         self.bond_stiffness = wp.array(stiffness, dtype=f64, device=d)
         self.bond_break_force = wp.array(strength, dtype=f64, device=d)
         n = self.bond_count
+        if isinstance(law, ElasticBond):
+            packed = np.stack([rest, stiffness, strength], axis=1)
+            self.bond_elastic_params = wp.array(packed, dtype=wp.vec3d, device=d)  # (rest, k, F_max)
         if isinstance(law, ElastoplasticBond):
             ratio = stiffness / float(law.stiffness_N_m)
             self.bond_yield_force = wp.array(np.full(n, float(law.yield_force_N)) * ratio, dtype=f64, device=d)

@@ -108,7 +108,7 @@ class Solver:
             wp.launch(
                 kernels.bond_forces_elastic,
                 dim=m.bond_count,
-                inputs=[m.bond_nodes, m.bond_rest_length, m.bond_stiffness, m.bond_break_force, comp, upd,
+                inputs=[m.bond_nodes, m.bond_elastic_params, comp, upd,
                         state_in.node_pos, state_in.sim_step, state_in.bond_broken_step, state_in.bond_failure_force],
                 outputs=[state_out.bond_broken_step, state_out.bond_failure_force, node_force],
                 device=m.device,

@@ -29,8 +29,8 @@ def _launch_elastic(pos, bonds, rest, k, fmax, broken, compression, step=7, mode
     wp.launch(
         kernels.bond_forces_elastic,
         dim=b,
-        inputs=[wp.array(bonds, dtype=wp.vec2i, device=d), wp.array(rest, dtype=wp.float64, device=d),
-                wp.array(k, dtype=wp.float64, device=d), wp.array(fmax, dtype=wp.float64, device=d), int(compression), mode,
+        inputs=[wp.array(bonds, dtype=wp.vec2i, device=d), wp.array(np.stack([rest, k, fmax], 1), dtype=wp.vec3d, device=d),
+                int(compression), mode,
                 wp.array(pos, dtype=wp.vec3d, device=d), wp.array([step], dtype=wp.int32, device=d),
                 wp.array(broken, dtype=wp.int32, device=d), wp.zeros(b, dtype=wp.float64, device=d)],
         outputs=[out_broken, out_ff, force],
