@@ -180,3 +180,34 @@ def test_bond_measure_strain_and_energy():
     s = length - rest
     ref = 0.5 * np.sum(k * s * s * ((s > 0) & (broken < 0)))
     np.testing.assert_allclose(energy.numpy()[0], ref, rtol=1e-12)
+
+
+def test_kernels_compile_for_cuda(tmp_path):
+    """The kernel modules compile for an H100 (sm_90) through NVRTC, without a GPU: same code on CUDA."""
+    from mulchwarp import kernels as k
+
+    try:
+        files = [wp.compile_aot_module(m, arch=90, module_dir=tmp_path, use_ptx=True) for m in (k.bonds, k.nodes)]
+    except Exception as exc:  # pragma: no cover - a Warp build without NVRTC
+        if "nvrtc" in str(exc).lower() or "cuda" in str(exc).lower():
+            pytest.skip(f"no CUDA compiler in this Warp build: {exc}")
+        raise
+    for out in files:
+        assert out and all(p.stat().st_size > 0 for p in out)
+
+
+@pytest.mark.skipif(not wp.is_cuda_available(), reason="needs a CUDA device")
+def test_cuda_run_matches_cpu(make_strip):
+    """The same pull on cuda:0 and cpu agrees (float64, to round-off of the atomics' order)."""
+    import mulchwarp as mw
+
+    out = {}
+    for device in ("cpu", "cuda:0"):
+        model = make_strip(device=device)  # unbreakable: a round-off difference cannot flip a break
+        solver = mw.Solver(model, damping=0.2)
+        state, control = model.state(), model.control()
+        control.set_clamp_velocity("moving", (0.2, 0.0, 0.0))
+        solver.advance(state, control, 0.9 * solver.stable_dt_s, 2000)
+        out[device] = (state.node_pos.numpy(), solver.measure(state).clamp_force_N["moving"])
+    np.testing.assert_allclose(out["cuda:0"][0], out["cpu"][0], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(out["cuda:0"][1], out["cpu"][1], rtol=1e-6)
