@@ -32,15 +32,20 @@ class ElasticBond:
         stiffness_N_m: k_n [N/m].
         break_force_N: F_max = sigma A [N] (inf: never breaks).
         compression: bonds also push when shorter than rest (YADE's standard PFacet bond).
+        break_strain: alternatively (or as well) a failure strain: each bond's F_max is
+            min(break_force_N, k L0 break_strain), so shorter bonds break at a lower force.
     """
 
     stiffness_N_m: float
     break_force_N: float = math.inf
     compression: bool = False
+    break_strain: float = math.inf
     name: ClassVar[str] = "elastic"
 
     def __post_init__(self):
         _check_common(self)
+        if not float(self.break_strain) > 0.0:
+            raise InputError(f"break_strain must be > 0 (inf: none), got {self.break_strain!r}")
 
     def parameters(self) -> dict:
         return {"name": self.name, **dataclasses.asdict(self)}

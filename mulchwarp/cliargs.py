@@ -57,7 +57,7 @@ FILM_FLAGS = (
     ("--bond-law", "bond_law", str, None, "elastic (paper, default), elastoplastic or viscoelastic"),
     ("--yield-strain", "yield_strain", POS, 1.0, "elastoplastic: bond stretch/spacing at yield (default 0.1)"),
     ("--hardening-ratio", "hardening_ratio", NONNEG, 1.0, "elastoplastic: hardening slope / k (default 0.05)"),
-    ("--break-strain", "break_strain", POS, 1.0, "elastoplastic: total bond strain at failure (default none)"),
+    ("--break-strain", "break_strain", POS, 1.0, "bond strain at failure (elastic, elastoplastic; default none: strength only)"),
     ("--damping-time-s", "damping_time_s", NONNEG, 1.0, "viscoelastic: dashpot c = this x k [s]"),
     ("--maxwell-ratio", "maxwell_ratio", NONNEG, 1.0, "viscoelastic: Maxwell-arm stiffness / k"),
     ("--maxwell-time-s", "maxwell_time_s", NONNEG, 1.0, "viscoelastic: Maxwell relaxation time [s]"),

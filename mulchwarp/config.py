@@ -77,10 +77,11 @@ class FilmRunConfig:
     bond_break_force_N: float | None = None
     compression: bool = False
     bond_law: str = "elastic"
+    # failure strain of a bond (elastic and elastoplastic laws; inf: strength only)
+    break_strain: float = math.inf
     # elastoplastic law: yield at yield_strain of bond stretch, hardening slope ratio H/k
     yield_strain: float = 0.1
     hardening_ratio: float = 0.05
-    break_strain: float = math.inf
     # viscoelastic law: dashpot c = damping_time_s x k; Maxwell arm k_M = maxwell_ratio x k
     damping_time_s: float = 0.0
     maxwell_ratio: float = 0.0
@@ -160,7 +161,7 @@ class FilmRunConfig:
         k = self.stiffness_N_m(width_m)
         fmax = self.break_force_N()
         if self.bond_law == "elastic":
-            return ElasticBond(k, fmax, self.compression)
+            return ElasticBond(k, fmax, self.compression, break_strain=self.break_strain)
         if self.bond_law == "elastoplastic":
             return ElastoplasticBond(
                 stiffness_N_m=k,

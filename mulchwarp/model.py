@@ -123,6 +123,8 @@ class Model:
             a = builder.anisotropy
             stiffness *= a.factors(direction, a.md_stiffness_factor, a.td_stiffness_factor, a.diagonal_stiffness_factor)
             strength *= a.factors(direction, a.md_strength_factor, a.td_strength_factor, None)
+        if isinstance(law, ElasticBond) and math.isfinite(law.break_strain):
+            strength = np.minimum(strength, stiffness * rest * float(law.break_strain))
         if builder.strength_scatter is not None:
             strength *= builder.strength_scatter.factors(self.bond_count)
         self.bond_rest_length_np = rest

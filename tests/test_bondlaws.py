@@ -192,3 +192,12 @@ def test_plastic_tensile_run_yields_and_stays_stretched(tmp_path):
     assert plastic["residual_stretch_ratio"] > 1.2  # permanent stretch after separation (laid flat)
     assert elastic["residual_stretch_ratio"] == 1.0  # the paper's film has no memory
     assert plastic["final_length_ratio"] > 1.5 * elastic["final_length_ratio"]  # and it springs back far less
+
+
+def test_elastic_break_strain_sets_per_bond_break_force():
+    """ElasticBond(break_strain): F_max = min(F_max, k L0 eps_f) per bond; shorter diagonals break at lower force."""
+    film = mw.rectangle_film(0.003, 0.003, 1e-3)
+    model = mw.ModelBuilder(film, mw.FilmMaterial(), mw.ElasticBond(40.0, 0.05, break_strain=0.5)).finalize("cpu")
+    expected = np.minimum(0.05, 40.0 * film.bond_length_m * 0.5)
+    np.testing.assert_allclose(model.bond_break_force_np, expected, rtol=1e-12)
+    assert len(np.unique(np.round(model.bond_break_force_np, 12))) == 2
