@@ -29,6 +29,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_film_arguments(p, TEAR_FLAGS)
     p = sub.add_parser("inspect", help="summarize a run's USD file (or run folder)")
     p.add_argument("path", help="RUN.usd[c|a] or a run folder")
+    p = sub.add_parser("replot", help="redraw the pictures of a run folder from its files")
+    p.add_argument("path", help="a run folder of mulchwarp tensile or tear")
     return parser
 
 
@@ -37,12 +39,31 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.command == "inspect":
         return _guarded(args.command, lambda: print(_describe(args.path)) or 0)
+    if args.command == "replot":
+        return _guarded(args.command, lambda: _replot(args.path))
     return protocol_main(args.command, args)
 
 
 def protocol_main(command: str, args) -> int:
     """Run protocol ``command`` ("tensile" or "tear") from parsed args; errors become messages and exit codes."""
     return _guarded(command, lambda: run_protocol_command(command, args), verbose=getattr(args, "verbose", False))
+
+
+def _replot(path) -> int:
+    import json
+    from pathlib import Path
+
+    from . import tear, tensile
+    from .protocol import replot
+
+    resolved = Path(path) / "config.resolved.json"
+    if not resolved.exists():
+        raise InputError(f"{path} is not a run folder (no config.resolved.json)")
+    protocol = tensile if json.loads(resolved.read_text())["protocol"].startswith("tensile") else tear
+    config_cls = protocol.TensileConfig if protocol is tensile else protocol.TearConfig
+    replot(path, protocol.build, config_cls, protocol.write_pictures)
+    print(f"pictures redrawn in {path}")
+    return 0
 
 
 def _describe(path) -> str:

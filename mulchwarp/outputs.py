@@ -76,12 +76,12 @@ def plot_morphology(path, film, frames, title: str, view=(0, 1), strain_max=None
     if aspect > 0.8:  # tall panels side by side
         panel_h = 5.0
         panel_w = float(np.clip(panel_h / aspect, 1.5, 5.0))
-        fig, axes = plt.subplots(1, len(frames), figsize=(panel_w * len(frames) + 1.5, panel_h + 1.0), squeeze=False)
+        fig, axes = plt.subplots(1, len(frames), figsize=(panel_w * len(frames) + 1.5, panel_h + 1.0), squeeze=False, layout="constrained")
         axes = axes[0, :]
     else:  # wide panels stacked
         panel_w = 7.5
         panel_h = float(np.clip(panel_w * aspect, 0.9, 6.0))
-        fig, axes = plt.subplots(len(frames), 1, figsize=(panel_w + 1.5, panel_h * len(frames) + 0.9), squeeze=False)
+        fig, axes = plt.subplots(len(frames), 1, figsize=(panel_w + 1.5, panel_h * len(frames) + 0.9), squeeze=False, layout="constrained")
         axes = axes[:, 0]
     smax = strain_max
     if smax is None:
@@ -131,7 +131,7 @@ def plot_broken_bonds(path, film, frames, title: str):
         return
     lo, hi = film.bounds_m
     aspect = (hi[1] - lo[1]) / max(hi[0] - lo[0], 1e-12)
-    fig, axes = plt.subplots(1, len(frames), figsize=(3.2 * len(frames), 3.2 * aspect + 0.9), squeeze=False)
+    fig, axes = plt.subplots(1, len(frames), figsize=(3.2 * len(frames), 3.2 * aspect + 0.9), squeeze=False, layout="constrained")
     seg = film.node_pos_m[film.bond_nodes][:, :, :2] * 1e3
     for ax, f in zip(axes[0], frames):
         ax.add_collection(LineCollection(seg[f.bond_intact], colors="0.8", linewidths=0.2))
@@ -144,6 +144,5 @@ def plot_broken_bonds(path, film, frames, title: str):
         ax.tick_params(labelsize=7)
     axes[0, 0].set_ylabel("y [mm]", fontsize=8)
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
     _save(fig, Path(path))
     plt.close(fig)

@@ -464,3 +464,49 @@ def run_and_report(setup: ProtocolSetup, title: str, summarize, write_pictures, 
     write_json_atomic(out / "summary.json", summary)
     write_pictures(setup, result, summary, out)
     return summary
+
+
+def load_result(run_dir) -> ProtocolResult:
+    """A finished run folder back as a ProtocolResult: rows from curve.csv, kept frames from the USD file."""
+    import csv
+
+    from .usd import read_run_usd
+
+    run_dir = Path(run_dir)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    with open(run_dir / "curve.csv", newline="") as fh:
+        reader = csv.reader(fh)
+        columns = tuple(next(reader))
+        rows = np.array([[float(v) for v in r] for r in reader], dtype=np.float64)
+    run = read_run_usd(run_dir)
+    t, e = rows[:, columns.index("time_s")], rows[:, columns.index("elongation")]
+    frames = [
+        Frame(k, float(ts), float(np.interp(ts, t, e)), run.node_pos_m[k], run.bond_intact[k], run.bond_strain[k])
+        for k, ts in enumerate(run.time_s)
+    ]
+    last = frames[-1] if frames else None
+    return ProtocolResult(
+        status=summary["status"],
+        message=summary["message"],
+        columns=columns,
+        rows=rows,
+        frames=frames,
+        steps=int(summary["steps"]),
+        wall_s=float(summary["wall_time_s"]),
+        first_break=summary.get("first_break") or summary.get("first_break_position"),
+        separation_elongation=summary.get("elongation_at_separation"),
+        final_state_pos_m=None if last is None else last.node_pos_m,
+        final_bond_intact=None if last is None else last.bond_intact,
+        final_bond_rest_length_m=None,
+    )
+
+
+def replot(run_dir, build, config_cls, write_pictures) -> None:
+    """Redraw a run folder's pictures from its files (config.resolved.json, curve.csv, summary.json, USD)."""
+    from .config import config_from_dict
+
+    run_dir = Path(run_dir)
+    resolved = json.loads((run_dir / "config.resolved.json").read_text())
+    setup = build(config_from_dict(config_cls, resolved["config"], source=str(run_dir / "config.resolved.json")))
+    summary = json.loads((run_dir / "summary.json").read_text())
+    write_pictures(setup, load_result(run_dir), summary, run_dir)

@@ -213,9 +213,11 @@ def write_pictures(setup: TensileSetup, result, summary: dict, out: Path) -> Non
     plot_curve(out / "curve.png", d, f, title, ann, ref)
     sep = summary["elongation_at_separation"]
     if result.frames:
-        brk = sep if sep is not None else result.frames[-1].elongation
-        targets = [0.0, 0.5 * brk, brk * 0.999, result.frames[-1].elongation]
-        labels = ["0%", f"{50 * brk:.0f}% (half of break)", f"{100 * brk:.0f}% (break)", "after separation" if sep is not None else "end"]
+        intact = [f for f in result.frames if f.bond_intact.all()]
+        before = intact[-1].elongation if intact else result.frames[0].elongation  # last kept frame before the first break
+        targets = [0.0, 0.5 * before, before, result.frames[-1].elongation]
+        labels = ["0%", f"{100 * 0.5 * before:.0f}% (half way to the first break)", f"{100 * before:.0f}% (just before the first break)",
+                  f"{100 * result.frames[-1].elongation:.0f}% " + ("(after separation)" if sep is not None else "(end)")]  # fmt: skip
         plot_morphology(out / "morphology.png", setup.film, pick_frames(result.frames, targets, labels), title, view=(0, 1))
     plot_width(out / "width.png", result)
 

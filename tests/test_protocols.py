@@ -49,6 +49,13 @@ def test_small_tensile_run_writes_every_output(tmp_path):
     assert abs(data[-1, header.index("force_N")]) < 0.05 * summary["peak_force_N"]
     assert summary["reference"]["peak_force_N"] == pytest.approx(0.1)
     assert "rms_force_error_N" in summary["reference"]
+    # the pictures can be redrawn from the run folder alone
+    from mulchwarp.cli import main
+
+    for name in ("curve.png", "morphology.png"):
+        (out / name).unlink()
+    assert main(["replot", str(out)]) == 0
+    assert (out / "curve.png").is_file() and (out / "morphology.png").is_file()
 
 
 def test_initial_stiffness_matches_static_solve_of_the_clamped_lattice(tmp_path):
@@ -101,6 +108,9 @@ def test_tear_scene_runs(tmp_path):
     assert r.returncode == 0, r.stderr
     for name in ("curve.csv", "summary.json", "curve.png", "tear_path.png", "morphology.png", "tear.usdc"):
         assert (tmp_path / "tear" / name).is_file()
+    (tmp_path / "tear" / "tear_path.png").unlink()
+    r = _run(["-m", "mulchwarp", "replot", str(tmp_path / "tear")], tmp_path)
+    assert r.returncode == 0 and (tmp_path / "tear" / "tear_path.png").is_file(), r.stderr
     header, _ = _read_csv(tmp_path / "tear" / "curve.csv")
     for col in ("time_s", "displacement_m", "elongation", "force_N", "broken_bonds", "torn_length_m", "kinetic_energy_J", "elastic_energy_J"):
         assert col in header
