@@ -43,6 +43,15 @@ class _Clamp:
     axes_mask: int
 
 
+def resolve_device(device):
+    """The Warp device for ``device`` (None: Warp's default), or InputError listing the available ones."""
+    try:
+        return wp.get_device(device)
+    except Exception:  # noqa: BLE001 - Warp raises RuntimeError/ValueError for unknown devices
+        names = [d.alias for d in wp.get_devices()]
+        raise InputError(f"device {device!r} is not available here; available devices: {names}") from None
+
+
 class ModelBuilder:
     """Collects a film, its material, its bond law, modifiers and clamps; ``finalize`` makes the Model."""
 
@@ -88,7 +97,7 @@ class Model:
 
     def __init__(self, builder: ModelBuilder, device: str | None):
         film, material, law = builder.film, builder.material, builder.bond_law
-        self.device = wp.get_device(device)
+        self.device = resolve_device(device)
         self.film = film
         self.material = material
         self.bond_law = law

@@ -124,6 +124,8 @@ def test_tear_scene_runs(tmp_path):
         (["--topology", "hexagonal"], "topology must be one of"),
         (["--damping", "1.5"], "damping must be in"),
         (["--dt-s", "1e-3"], "above the stable limit"),
+        (["--device", "gpu7"], "device 'gpu7' is not available"),
+        (["--speedup", "nan"], "--speedup: must be a number, got NaN"),
     ],
 )
 def test_bad_flags_give_clear_errors(tmp_path, flags, message):
@@ -174,3 +176,27 @@ def test_count_force_drops_on_a_synthetic_saw_tooth():
     noisy = saw + 0.001 * np.sin(300 * t)
     assert tear.count_force_drops(noisy) == 9
     assert tear.count_force_drops(np.linspace(0, 1, 50)) == 0
+
+
+def test_diverging_run_stops_with_a_message_and_keeps_its_outputs(tmp_path, monkeypatch):
+    """A run that diverges stops, says so in the summary, and its CSV and USD stay readable."""
+    import mulchwarp as mw
+    from mulchwarp.usd import read_run_usd
+
+    real_measure = mw.Solver.measure
+    calls = {"n": 0}
+
+    def measure(self, state):
+        calls["n"] += 1
+        if calls["n"] == 12:
+            raise mw.DivergenceError("simulation diverged: non-finite positions at step 1234 (test)", 1234)
+        return real_measure(self, state)
+
+    monkeypatch.setattr(mw.Solver, "measure", measure)
+    cfg = tensile.TensileConfig(width_m=0.004, length_m=0.012, speedup=2000.0, frames=60, usd_every=1)
+    summary = tensile.run(cfg, out_dir=tmp_path / "run", progress=False)
+    assert summary["status"] == "diverged" and "step 1234" in summary["message"]
+    header, data = _read_csv(tmp_path / "run" / "curve.csv")
+    assert data.shape[0] == 11
+    assert read_run_usd(tmp_path / "run").frame_count >= 1
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["status"] == "diverged"
