@@ -75,6 +75,17 @@ FILM_FLAGS = (
 )
 
 
+_METAVARS = (("-mm-min", "MM_PER_MIN"), ("-mm", "MM"), ("-mpa", "MPA"), ("-n-m", "N_PER_M"), ("-n", "N"), ("-s", "SECONDS"))
+
+
+def _metavar(flag: str, typ) -> str:
+    """What the value of ``flag`` is, in the unit the flag takes (not the SI name of the config key)."""
+    for suffix, name in _METAVARS:
+        if flag.endswith(suffix):
+            return name
+    return "NAME" if typ is str else "N" if typ is _integer else "VALUE"
+
+
 def add_film_arguments(parser: argparse.ArgumentParser, protocol_flags=()) -> None:
     """Add the protocol's flags, the shared film flags, and --config/--out/--reference/--no-usd/--quiet."""
     parser.add_argument("--config", metavar="FILE.toml", help="TOML config (SI keys or unit-suffixed keys); flags override it")
@@ -87,10 +98,10 @@ def add_film_arguments(parser: argparse.ArgumentParser, protocol_flags=()) -> No
     comp.add_argument("--tension-only", action="store_true", default=None, help="bonds carry tension only (the paper's law)")
     group = parser.add_argument_group("protocol")
     for flag, key, typ, factor, help_ in protocol_flags:
-        group.add_argument(flag, dest=key, type=typ, default=None, help=help_)
+        group.add_argument(flag, dest=key, type=typ, default=None, help=help_, metavar=_metavar(flag, typ))
     group = parser.add_argument_group("film, bond law and numerics")
     for flag, key, typ, factor, help_ in FILM_FLAGS:
-        group.add_argument(flag, dest=key, type=typ, default=None, help=help_)
+        group.add_argument(flag, dest=key, type=typ, default=None, help=help_, metavar=_metavar(flag, typ))
 
 
 def config_from_args(cls: type[FilmRunConfig], args, protocol_flags=()) -> FilmRunConfig:

@@ -50,7 +50,7 @@ TENSILE_FLAGS = (
     ("--width-mm", "width_m", POS, 1e-3, "strip width W [mm] (default 20)"),
     ("--length-mm", "length_m", POS, 1e-3, "length between clamps L [mm] (default 60)"),
     ("--speed-mm-min", "pull_speed_m_s", POS, 1e-3 / 60.0, "standard pull speed [mm/min] (default 50), before --speedup"),
-    ("--max-elongation", "max_elongation", POS, 1.0, "stop at this elongation (default 4 = 400%)"),
+    ("--max-elongation", "max_elongation", POS, 1.0, "stop at this elongation (default 4 = 400%%)"),
 )
 
 

@@ -200,3 +200,14 @@ def test_diverging_run_stops_with_a_message_and_keeps_its_outputs(tmp_path, monk
     assert data.shape[0] == 11
     assert read_run_usd(tmp_path / "run").frame_count >= 1
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["status"] == "diverged"
+
+
+@pytest.mark.parametrize("command", [[], ["tensile"], ["tear"], ["inspect"], ["replot"]])
+def test_help_works(command, capsys):
+    """Every command's --help prints and exits 0."""
+    from mulchwarp.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main([*command, "--help"])
+    assert info.value.code == 0
+    assert "usage" in capsys.readouterr().out
