@@ -139,12 +139,8 @@ def bond_forces_elastic(
 def bond_forces_elastoplastic(
     # model
     bond_nodes: wp.array(dtype=wp.vec2i),
-    bond_stiffness: wp.array(dtype=wp.float64),
-    bond_break_force: wp.array(dtype=wp.float64),
-    bond_yield_force: wp.array(dtype=wp.float64),
-    bond_hardening_stiffness: wp.array(dtype=wp.float64),
-    bond_initial_length: wp.array(dtype=wp.float64),
-    bond_break_strain: wp.array(dtype=wp.float64),
+    bond_params: wp.array(dtype=wp.vec3d),
+    bond_plastic_params: wp.array(dtype=wp.vec3d),
     compression: wp.int32,
     update_failure: wp.int32,
     # state in
@@ -166,6 +162,8 @@ def bond_forces_elastoplastic(
     force follows the hardening line F = F_y + H (d - L0 - F_y/k) (H < k).
     Unloading is elastic from the plastic rest length. The bond fails when its
     force exceeds F_max or its total strain (d - L0)/L0 exceeds the break strain.
+    ``bond_params[b]`` = (initial length L0 [m], k [N/m], F_max [N]);
+    ``bond_plastic_params[b]`` = (yield force F_y [N], hardening slope H [N/m], break strain).
     """
     b = wp.tid()
     broken = carry_failure(
@@ -179,23 +177,25 @@ def bond_forces_elastoplastic(
     ij = bond_nodes[b]
     delta = node_pos[ij[1]] - node_pos[ij[0]]
     length = wp.length(delta)
-    k = bond_stiffness[b]
-    length0 = bond_initial_length[b]
+    params = bond_params[b]
+    plastic = bond_plastic_params[b]
+    length0 = params[0]
+    k = params[1]
     stretch = length - rest
     if not bond_carries_load(stretch, compression) or length <= wp.float64(0.0):
         return
     force_N = k * stretch
     if force_N > wp.float64(0.0):
         # Force on the hardening line at this length (the yield surface).
-        hard = bond_hardening_stiffness[b]
-        f_y = bond_yield_force[b]
+        f_y = plastic[0]
+        hard = plastic[1]
         f_surface = f_y + hard * (length - length0 - f_y / k)
         if force_N > f_surface and f_surface >= f_y:
             force_N = f_surface
             rest = length - force_N / k
             if update_failure != 0:
                 bond_rest_length_out[b] = rest
-    failed = force_N > bond_break_force[b] or (length - length0) / length0 > bond_break_strain[b]
+    failed = force_N > params[2] or (length - length0) / length0 > plastic[2]
     fail_or_apply(b, failed, update_failure, force_N, sim_step,
                   bond_broken_step_out, bond_failure_force_out, node_force, ij[0], ij[1], delta, length)  # fmt: skip
 
@@ -204,12 +204,8 @@ def bond_forces_elastoplastic(
 def bond_forces_viscoelastic(
     # model
     bond_nodes: wp.array(dtype=wp.vec2i),
-    bond_rest_length: wp.array(dtype=wp.float64),
-    bond_stiffness: wp.array(dtype=wp.float64),
-    bond_break_force: wp.array(dtype=wp.float64),
-    bond_damping: wp.array(dtype=wp.float64),
-    bond_maxwell_stiffness: wp.array(dtype=wp.float64),
-    bond_maxwell_time: wp.array(dtype=wp.float64),
+    bond_params: wp.array(dtype=wp.vec3d),
+    bond_visco_params: wp.array(dtype=wp.vec3d),
     compression: wp.int32,
     update_failure: wp.int32,
     dt: wp.float64,
@@ -232,6 +228,8 @@ def bond_forces_viscoelastic(
     dashpot of relaxation time tau = c_M / k_M) obeying dF_M/dt = k_M ds/dt - F_M / tau,
     integrated exactly over a step for constant ds/dt. s = d - d_eq is the stretch.
     Tension-only bonds carry no force (and the arm relaxes) while slack.
+    ``bond_params[b]`` = (rest length [m], k [N/m], F_max [N]);
+    ``bond_visco_params[b]`` = (dashpot c [N s/m], arm stiffness k_M [N/m], arm time tau [s]).
     """
     b = wp.tid()
     broken = carry_failure(
@@ -247,24 +245,26 @@ def bond_forces_viscoelastic(
     length = wp.length(delta)
     if length <= wp.float64(0.0):
         return
+    params = bond_params[b]
+    visco = bond_visco_params[b]
     direction = delta / length
     stretch_rate = wp.dot(node_vel[ij[1]] - node_vel[ij[0]], direction)
-    stretch = length - bond_rest_length[b]
-    tau = bond_maxwell_time[b]
+    stretch = length - params[0]
+    tau = visco[2]
     if tau > wp.float64(0.0):
         decay = wp.exp(-dt / tau)
-        f_maxwell = f_maxwell * decay + bond_maxwell_stiffness[b] * stretch_rate * tau * (wp.float64(1.0) - decay)
+        f_maxwell = f_maxwell * decay + visco[1] * stretch_rate * tau * (wp.float64(1.0) - decay)
     if not bond_carries_load(stretch, compression):
         f_maxwell = wp.float64(0.0)
         if update_failure != 0:
             bond_maxwell_force_out[b] = f_maxwell
         return
-    force_N = bond_stiffness[b] * stretch + bond_damping[b] * stretch_rate + f_maxwell
+    force_N = params[1] * stretch + visco[0] * stretch_rate + f_maxwell
     if compression == 0 and force_N < wp.float64(0.0):
         force_N = wp.float64(0.0)
     if update_failure != 0:
         bond_maxwell_force_out[b] = f_maxwell
-    if fail_or_apply(b, force_N > bond_break_force[b], update_failure, force_N, sim_step,
+    if fail_or_apply(b, force_N > params[2], update_failure, force_N, sim_step,
                      bond_broken_step_out, bond_failure_force_out, node_force, ij[0], ij[1], delta, length):  # fmt: skip
         bond_maxwell_force_out[b] = wp.float64(0.0)
 

@@ -151,21 +151,23 @@ class Model:
         self.bond_nodes = wp.array(film.bond_nodes, dtype=wp.vec2i, device=d)
         self.bond_rest_length = wp.array(rest, dtype=f64, device=d)
         self.bond_stiffness = wp.array(stiffness, dtype=f64, device=d)
-        self.bond_break_force = wp.array(strength, dtype=f64, device=d)
-        n = self.bond_count
-        if isinstance(law, ElasticBond):
-            packed = np.stack([rest, stiffness, strength], axis=1)
-            self.bond_elastic_params = wp.array(packed, dtype=wp.vec3d, device=d)  # (rest, k, F_max)
+        # Packed per-bond parameters, one stream per kernel argument: (rest length, k, F_max) for
+        # every law, plus the law's own triple.
+        self.bond_params = wp.array(np.stack([rest, stiffness, strength], axis=1), dtype=wp.vec3d, device=d)
+        ratio = stiffness / float(law.stiffness_N_m)  # anisotropy scales the law's stiffness-like parameters alike
+        self.bond_law_params = None
         if isinstance(law, ElastoplasticBond):
-            ratio = stiffness / float(law.stiffness_N_m)
-            self.bond_yield_force = wp.array(np.full(n, float(law.yield_force_N)) * ratio, dtype=f64, device=d)
-            self.bond_hardening_stiffness = wp.array(np.full(n, float(law.hardening_stiffness_N_m)) * ratio, dtype=f64, device=d)
-            self.bond_break_strain = wp.array(np.full(n, float(law.break_strain)), dtype=f64, device=d)
+            plastic = np.stack(
+                [float(law.yield_force_N) * ratio, float(law.hardening_stiffness_N_m) * ratio, np.full(self.bond_count, float(law.break_strain))],
+                axis=1,
+            )
+            self.bond_law_params = wp.array(plastic, dtype=wp.vec3d, device=d)  # (F_y, H, break strain)
         if isinstance(law, ViscoelasticBond):
-            ratio = stiffness / float(law.stiffness_N_m)
-            self.bond_damping = wp.array(np.full(n, float(law.damping_N_s_m)) * ratio, dtype=f64, device=d)
-            self.bond_maxwell_stiffness = wp.array(np.full(n, float(law.maxwell_stiffness_N_m)) * ratio, dtype=f64, device=d)
-            self.bond_maxwell_time = wp.array(np.full(n, float(law.maxwell_time_s)), dtype=f64, device=d)
+            visco = np.stack(
+                [float(law.damping_N_s_m) * ratio, float(law.maxwell_stiffness_N_m) * ratio, np.full(self.bond_count, float(law.maxwell_time_s))],
+                axis=1,
+            )
+            self.bond_law_params = wp.array(visco, dtype=wp.vec3d, device=d)  # (c, k_M, tau)
 
     # -- derived quantities -------------------------------------------------------------------
 
@@ -200,7 +202,7 @@ class Model:
         if isinstance(self.bond_law, ViscoelasticBond) and self.bond_law.damping_N_s_m > 0.0:
             # Dashpots (same pattern as the springs, c_b = ratio k_b): 2 zeta omega_max <= ratio lambda_max,
             # and the explicit step of a damped oscillator is stable for dt < 2/omega (sqrt(1 + zeta^2) - zeta).
-            ratio = float(self.bond_law.damping_N_s_m) / float(self.bond_law.stiffness_N_m)
+            ratio = float(self.bond_law.damping_N_s_m) / float(self.bond_law.stiffness_N_m)  # c / k
             zeta = 0.5 * ratio * math.sqrt(lam_max)
             dt *= math.sqrt(1.0 + zeta * zeta) - zeta
         return dt

@@ -108,7 +108,7 @@ class Solver:
             wp.launch(
                 kernels.bond_forces_elastic,
                 dim=m.bond_count,
-                inputs=[m.bond_nodes, m.bond_elastic_params, comp, upd,
+                inputs=[m.bond_nodes, m.bond_params, comp, upd,
                         state_in.node_pos, state_in.sim_step, state_in.bond_broken_step, state_in.bond_failure_force],
                 outputs=[state_out.bond_broken_step, state_out.bond_failure_force, node_force],
                 device=m.device,
@@ -117,8 +117,7 @@ class Solver:
             wp.launch(
                 kernels.bond_forces_elastoplastic,
                 dim=m.bond_count,
-                inputs=[m.bond_nodes, m.bond_stiffness, m.bond_break_force, m.bond_yield_force, m.bond_hardening_stiffness,
-                        m.bond_rest_length, m.bond_break_strain, comp, upd,
+                inputs=[m.bond_nodes, m.bond_params, m.bond_law_params, comp, upd,
                         state_in.node_pos, state_in.sim_step, state_in.bond_broken_step, state_in.bond_failure_force,
                         state_in.bond_rest_length],
                 outputs=[state_out.bond_broken_step, state_out.bond_failure_force, state_out.bond_rest_length, node_force],
@@ -128,8 +127,7 @@ class Solver:
             wp.launch(
                 kernels.bond_forces_viscoelastic,
                 dim=m.bond_count,
-                inputs=[m.bond_nodes, m.bond_rest_length, m.bond_stiffness, m.bond_break_force, m.bond_damping,
-                        m.bond_maxwell_stiffness, m.bond_maxwell_time, comp, upd, wp.float64(dt),
+                inputs=[m.bond_nodes, m.bond_params, m.bond_law_params, comp, upd, wp.float64(dt),
                         state_in.node_pos, state_in.node_vel, state_in.sim_step, state_in.bond_broken_step,
                         state_in.bond_failure_force, state_in.bond_maxwell_force],
                 outputs=[state_out.bond_broken_step, state_out.bond_failure_force, state_out.bond_maxwell_force, node_force],

@@ -44,10 +44,8 @@ def test_plastic_bond_load_unload_reload_traces_the_analytic_path():
         pos = wp.array([[0.0, 0.0, 0.0], [length, 0.0, 0.0]], dtype=wp.vec3d, device=d)
         force = wp.zeros(2, dtype=wp.vec3d, device=d)
         wp.launch(kernels.bond_forces_elastoplastic, dim=1,
-                  inputs=[wp.array([[0, 1]], dtype=wp.vec2i, device=d), wp.array([k], dtype=wp.float64, device=d),
-                          wp.array([np.inf], dtype=wp.float64, device=d), wp.array([fy], dtype=wp.float64, device=d),
-                          wp.array([H], dtype=wp.float64, device=d), wp.array([L0], dtype=wp.float64, device=d),
-                          wp.array([np.inf], dtype=wp.float64, device=d), 0, 2, pos, wp.zeros(1, dtype=wp.int32, device=d),
+                  inputs=[wp.array([[0, 1]], dtype=wp.vec2i, device=d), wp.array([[L0, k, np.inf]], dtype=wp.vec3d, device=d),
+                          wp.array([[fy, H, np.inf]], dtype=wp.vec3d, device=d), 0, 2, pos, wp.zeros(1, dtype=wp.int32, device=d),
                           broken, ff, rest],
                   outputs=[broken, ff, rest, force], device=d)  # fmt: skip
         got.append(force.numpy()[0, 0])  # tension pulls node 0 towards +x
@@ -90,10 +88,8 @@ def test_viscoelastic_bond_under_constant_strain_rate(maxwell):
         pos = wp.array([[0.0, 0.0, 0.0], [L0 + v * t, 0.0, 0.0]], dtype=wp.vec3d, device=d)
         force = wp.zeros(2, dtype=wp.vec3d, device=d)
         wp.launch(kernels.bond_forces_viscoelastic, dim=1,
-                  inputs=[wp.array([[0, 1]], dtype=wp.vec2i, device=d), wp.array([L0], dtype=wp.float64, device=d),
-                          wp.array([k], dtype=wp.float64, device=d), wp.array([np.inf], dtype=wp.float64, device=d),
-                          wp.array([c], dtype=wp.float64, device=d), wp.array([kM], dtype=wp.float64, device=d),
-                          wp.array([tau], dtype=wp.float64, device=d), 0, 2, wp.float64(dt), pos, vel,
+                  inputs=[wp.array([[0, 1]], dtype=wp.vec2i, device=d), wp.array([[L0, k, np.inf]], dtype=wp.vec3d, device=d),
+                          wp.array([[c, kM, tau]], dtype=wp.vec3d, device=d), 0, 2, wp.float64(dt), pos, vel,
                           wp.zeros(1, dtype=wp.int32, device=d), broken, ff, arm],
                   outputs=[broken, ff, arm, force], device=d)  # fmt: skip
         if n in (1, 50, 150, 400):
