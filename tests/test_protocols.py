@@ -211,3 +211,10 @@ def test_help_works(command, capsys):
         main([*command, "--help"])
     assert info.value.code == 0
     assert "usage" in capsys.readouterr().out
+
+
+def test_benchmark_runs(tmp_path):
+    """tools/bench.py runs a tiny case and prints its table row."""
+    r = _run([str(ROOT / "tools" / "bench.py"), "--sizes", "300", "--seconds", "0.2", "--devices", "cpu"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "steps/s" in r.stdout and "\ncpu " in r.stdout

@@ -2,6 +2,7 @@
 
     python tools/bench.py                      # cpu (and cuda:0 when present), 2.5k / 40k / 250k nodes
     python tools/bench.py --devices cpu --sizes 2481 --seconds 5
+    python tools/bench.py --bond-law elastoplastic
 
 Each case is the paper's symmetric strip (u = 1 mm, k = 43.3 N/m, tension-only
 bonds), 20 mm wide and as long as needed for the node count, clamped like the
@@ -31,10 +32,17 @@ def strip_for_nodes(nodes: int, width_m: float = 0.02, spacing_m: float = 1e-3):
     return mw.rectangle_film(width_m, nx * spacing_m, spacing_m, "symmetric")
 
 
-def bench_case(nodes: int, device: str, seconds: float, graph_steps: int = 50) -> dict:
+LAWS = {
+    "elastic": lambda: mw.ElasticBond(43.3, 1e9),
+    "elastoplastic": lambda: mw.ElastoplasticBond(43.3, yield_force_N=43.3 * 1e-3 * 0.005, hardening_stiffness_N_m=4.33),
+    "viscoelastic": lambda: mw.ViscoelasticBond(43.3, damping_N_s_m=1e-6, maxwell_stiffness_N_m=20.0, maxwell_time_s=1e-3),
+}
+
+
+def bench_case(nodes: int, device: str, seconds: float, graph_steps: int = 50, law: str = "elastic") -> dict:
     film = strip_for_nodes(nodes)
     length = film.bounds_m[1, 0]
-    b = mw.ModelBuilder(film, mw.FilmMaterial(), mw.ElasticBond(43.3, 1e9))
+    b = mw.ModelBuilder(film, mw.FilmMaterial(), LAWS[law]())
     b.add_clamp("fixed", film.nodes_in_box(hi=(0.0, None, None)))
     b.add_clamp("moving", film.nodes_in_box(lo=(length, None, None)))
     model = b.finalize(device)
@@ -61,6 +69,7 @@ def bench_case(nodes: int, device: str, seconds: float, graph_steps: int = 50) -
     wall = time.perf_counter() - t0
     solver.measure(state)  # raises if the benchmark diverged
     return {
+        "law": law,
         "device": device,
         "nodes": model.node_count,
         "bonds": model.bond_count,
@@ -76,6 +85,7 @@ def main(argv=None) -> int:
     parser.add_argument("--sizes", type=int, nargs="+", default=[2481, 40000, 250000], help="target node counts")
     parser.add_argument("--devices", nargs="+", default=None, help="Warp devices (default: cpu, and cuda:0 if present)")
     parser.add_argument("--seconds", type=float, default=5.0, help="timed seconds per case")
+    parser.add_argument("--bond-law", choices=sorted(LAWS), default="elastic", help="bond law (default: the paper's elastic law)")
     args = parser.parse_args(argv)
     wp.config.log_level = wp.LOG_ERROR
     wp.init()
@@ -85,10 +95,11 @@ def main(argv=None) -> int:
     for d in devices:
         print(f"device {d}: {wp.get_device(d).name}")
     print()
+    print(f"bond law: {args.bond_law}")
     print(f"{'device':8} {'nodes':>8} {'bonds':>8} {'steps/s':>10} {'node-steps/s':>14} {'ns/node-step':>13}")
     for d in devices:
         for n in args.sizes:
-            r = bench_case(n, d, args.seconds)
+            r = bench_case(n, d, args.seconds, law=args.bond_law)
             print(f"{r['device']:8} {r['nodes']:8d} {r['bonds']:8d} {r['steps_per_s']:10.0f} {r['node_steps_per_s']:14.3e} {r['ns_per_node_step']:13.1f}", flush=True)
     return 0
 
