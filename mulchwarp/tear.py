@@ -10,7 +10,8 @@ all, times the speed-up), so the clamps separate at 200 mm/min like the grips
 of the test machine and the legs fold out of the plane as in the real test. The
 rest of the film is free in 3D, gravity off.
 
-Elongation = clamp separation / slit length (75 mm). The torn length is how
+Elongation = clamp separation / slit length (75 mm); the summary also gives the
+tear elongation against the specimen length (150 mm). The torn length is how
 far beyond the slit tip the farthest broken bond lies (along x).
 """
 
@@ -178,6 +179,8 @@ def summarize(setup: TearSetup, result, resolved: dict, reference, out: Path) ->
         "mean_tear_force_N": float(f[phase].mean()) if phase.any() else None,
         "tearing_phase_displacement_m": [float(d[phase].min()), float(d[phase].max())] if phase.any() else None,
         "tear_elongation": tear_elong,
+        # The paper does not define its tear elongation; against the specimen length it reads:
+        "tear_elongation_vs_specimen_length": None if tear_elong is None else tear_elong * cfg.slit_length_m / cfg.length_m,
         "elongation_at_separation": result.separation_elongation,
         "force_drops": count_force_drops(f[torn > 0]) if (torn > 0).any() else 0,
         "final_torn_length_m": float(torn[-1]) if torn.size else 0.0,
@@ -220,7 +223,8 @@ def format_summary(summary: dict) -> str:
         [
             f"status: {summary['status']} ({summary['message']})",
             f"peak tear force {f(summary['peak_tear_force_N'], unit=' N')}, mean over the tearing phase {f(summary['mean_tear_force_N'], unit=' N')}",
-            f"tear elongation {f(summary['tear_elongation'], 100, '%')} (paper: virtual 230.8%, real 217.7%)",
+            f"tear elongation {f(summary['tear_elongation'], 100, '%')} of the slit length, "
+            f"{f(summary['tear_elongation_vs_specimen_length'], 100, '%')} of the specimen length (paper: virtual 230.8%, real 217.7%)",
             f"saw-tooth force drops: {summary['force_drops']}; torn {f(summary['final_torn_length_m'], 1e3, ' mm')} of {f(summary['unslit_length_m'], 1e3, ' mm')}",
             f"max deviation of the tear path from the slit line: {f(summary['max_tear_deviation_m'], 1e3, ' mm')}",
             f"{summary['steps']} steps in {summary['wall_time_s']:.1f} s = {f(summary['steps_per_second'])} steps/s on {summary['device']}",
