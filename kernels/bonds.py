@@ -52,6 +52,39 @@ def scatter_bond_force(
 
 
 @wp.func
+def backbone_force(
+    length: wp.float64,
+    length0: wp.float64,
+    k: wp.float64,
+    f_y: wp.float64,
+    hard: wp.float64,
+    table: wp.array(dtype=wp.vec2d),
+    table_size: wp.int32,
+) -> wp.float64:
+    """Force [N] of the monotonic (backbone) curve of an elastoplastic bond at this length, past yield.
+
+    Linear hardening: F_y + H (d - L0 - F_y/k). With a table of points (x, y) in units
+    of the yield stretch and the yield force (x = (d - L0) / (F_y/k), y = F / F_y,
+    starting at (1, 1), increasing x), the curve is piecewise linear through them and
+    continues with the last segment's slope. Values below F_y mean "not yet yielded".
+    """
+    if table_size == 0:
+        return f_y + hard * (length - length0 - f_y / k)
+    x = (length - length0) * k / f_y
+    if x < wp.float64(1.0):
+        return f_y * x
+    seg = wp.int32(0)
+    for i in range(table_size - 1):
+        if x >= table[i][0]:
+            seg = i
+    if seg > table_size - 2:
+        seg = table_size - 2
+    p0 = table[seg]
+    p1 = table[seg + 1]
+    return f_y * (p0[1] + (x - p0[0]) * (p1[1] - p0[1]) / (p1[0] - p0[0]))
+
+
+@wp.func
 def fail_or_apply(
     b: wp.int32,
     failed: wp.bool,
@@ -141,6 +174,8 @@ def bond_forces_elastoplastic(
     bond_nodes: wp.array(dtype=wp.vec2i),
     bond_params: wp.array(dtype=wp.vec3d),
     bond_plastic_params: wp.array(dtype=wp.vec3d),
+    hardening_table: wp.array(dtype=wp.vec2d),
+    table_size: wp.int32,
     compression: wp.int32,
     update_failure: wp.int32,
     # state in
@@ -159,7 +194,8 @@ def bond_forces_elastoplastic(
 
     Elastic with stiffness k about the current (plastic) rest length; once the
     force exceeds the current yield force the rest length grows so that the
-    force follows the hardening line F = F_y + H (d - L0 - F_y/k) (H < k).
+    force follows the backbone curve: the hardening line F = F_y + H (d - L0 - F_y/k)
+    (H < k), or a multilinear table (see backbone_force).
     Unloading is elastic from the plastic rest length. The bond fails when its
     force exceeds F_max or its total strain (d - L0)/L0 exceeds the break strain.
     ``bond_params[b]`` = (initial length L0 [m], k [N/m], F_max [N]);
@@ -186,10 +222,9 @@ def bond_forces_elastoplastic(
         return
     force_N = k * stretch
     if force_N > wp.float64(0.0):
-        # Force on the hardening line at this length (the yield surface).
+        # Force on the backbone curve at this length (the yield surface).
         f_y = plastic[0]
-        hard = plastic[1]
-        f_surface = f_y + hard * (length - length0 - f_y / k)
+        f_surface = backbone_force(length, length0, k, f_y, plastic[1], hardening_table, table_size)
         if force_N > f_surface and f_surface >= f_y:
             force_N = f_surface
             rest = length - force_N / k

@@ -53,13 +53,16 @@ class ElasticBond:
 
 @dataclasses.dataclass(frozen=True)
 class ElastoplasticBond:
-    """Elastic-plastic bond with linear hardening; plastic stretch grows the rest length.
+    """Elastic-plastic bond with linear or multilinear hardening; plastic stretch grows the rest length.
 
     Elastic (k) up to ``yield_force_N``; beyond it the force follows
     F = F_y + H (d - L0 - F_y/k) with H = ``hardening_stiffness_N_m`` (0: perfectly
-    plastic plateau, must be < k). Unloading is elastic from the plastic rest length,
-    so a broken film stays stretched. Fails at F > ``break_force_N`` or at a total
-    strain (d - L0)/L0 > ``break_strain``.
+    plastic plateau, must be < k), or, if ``hardening_table`` is given, the piecewise
+    linear curve through its points (x, y) = (stretch / yield stretch, force / F_y),
+    after the implied (1, 1), continued with the last slope; every segment's slope must
+    stay below the elastic one (dy/dx < 1). Unloading is elastic from the plastic rest
+    length, so a broken film stays stretched. Fails at F > ``break_force_N`` or at a
+    total strain (d - L0)/L0 > ``break_strain``.
     """
 
     stiffness_N_m: float
@@ -68,6 +71,7 @@ class ElastoplasticBond:
     break_force_N: float = math.inf
     break_strain: float = math.inf
     compression: bool = False
+    hardening_table: tuple | None = None
     name: ClassVar[str] = "elastoplastic"
 
     def __post_init__(self):
@@ -76,6 +80,14 @@ class ElastoplasticBond:
         require_range("hardening_stiffness_N_m", self.hardening_stiffness_N_m, 0.0, self.stiffness_N_m, "N/m", hi_open=True)
         if not float(self.break_strain) > 0.0:
             raise InputError(f"break_strain must be > 0 (inf: none), got {self.break_strain!r}")
+        if self.hardening_table is not None:
+            object.__setattr__(self, "hardening_table", validate_hardening_table(self.hardening_table))
+
+    def table_array(self) -> np.ndarray:
+        """(n, 2) points of the multilinear backbone including (1, 1); empty for linear hardening."""
+        if self.hardening_table is None:
+            return np.zeros((0, 2))
+        return np.array([(1.0, 1.0), *self.hardening_table], dtype=np.float64)
 
     def parameters(self) -> dict:
         return {"name": self.name, **dataclasses.asdict(self)}
@@ -107,6 +119,25 @@ class ViscoelasticBond:
 
     def parameters(self) -> dict:
         return {"name": self.name, **dataclasses.asdict(self)}
+
+
+def validate_hardening_table(table) -> tuple:
+    """Check a multilinear hardening table: points (x > 1 increasing, y >= 0), slopes in [0, 1) after (1, 1)."""
+    try:
+        pts = [(float(x), float(y)) for x, y in table]
+    except (TypeError, ValueError):
+        raise InputError(f"hardening_table must be a list of (stretch/yield stretch, force/yield force) pairs, got {table!r}") from None
+    if not pts:
+        raise InputError("hardening_table needs at least one point after the yield point (1, 1)")
+    prev = (1.0, 1.0)
+    for x, y in pts:
+        if not (math.isfinite(x) and math.isfinite(y)) or x <= prev[0]:
+            raise InputError(f"hardening_table: stretch ratios must be finite and increase past 1, got {pts}")
+        slope = (y - prev[1]) / (x - prev[0])
+        if not (-1e-12 <= slope < 1.0):
+            raise InputError(f"hardening_table: each segment's slope must be in [0, 1) (below the elastic slope), got {slope:.3g} at x = {x:g}")
+        prev = (x, y)
+    return tuple(pts)
 
 
 BOND_LAWS = {cls.name: cls for cls in (ElasticBond, ElastoplasticBond, ViscoelasticBond)}

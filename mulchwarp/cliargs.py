@@ -43,6 +43,14 @@ def _integer(text: str) -> int:
 
 POS, NONNEG, ANY = _number("positive"), _number("nonnegative"), _number("any")
 
+
+def _table(text: str):
+    """'x1,y1;x2,y2;...' -> ((x1, y1), (x2, y2), ...)."""
+    try:
+        return tuple(tuple(float(v) for v in pair.split(",")) for pair in text.split(";") if pair.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be 'x1,y1;x2,y2;...' numbers, got {text!r}") from None
+
 # (flag, config key, parser, factor to SI, help)
 FILM_FLAGS = (
     ("--spacing-mm", "spacing_m", POS, MM, "node spacing u [mm] (default 1)"),
@@ -57,6 +65,7 @@ FILM_FLAGS = (
     ("--bond-law", "bond_law", str, None, "elastic (paper, default), elastoplastic or viscoelastic"),
     ("--yield-strain", "yield_strain", POS, 1.0, "elastoplastic: bond stretch/spacing at yield (default 0.1)"),
     ("--hardening-ratio", "hardening_ratio", NONNEG, 1.0, "elastoplastic: hardening slope / k (default 0.05)"),
+    ("--hardening-table", "hardening_table", _table, None, "elastoplastic: multilinear backbone 'x1,y1;x2,y2' (x = stretch/yield stretch, y = force/yield force)"),
     ("--break-strain", "break_strain", POS, 1.0, "bond strain at failure (elastic, elastoplastic; default none: strength only)"),
     ("--damping-time-s", "damping_time_s", NONNEG, 1.0, "viscoelastic: dashpot c = this x k [s]"),
     ("--maxwell-ratio", "maxwell_ratio", NONNEG, 1.0, "viscoelastic: Maxwell-arm stiffness / k"),
@@ -83,6 +92,8 @@ def _metavar(flag: str, typ) -> str:
     for suffix, name in _METAVARS:
         if flag.endswith(suffix):
             return name
+    if typ is _table:
+        return "X,Y;X,Y"
     return "NAME" if typ is str else "N" if typ is _integer else "VALUE"
 
 

@@ -26,6 +26,7 @@ from .bondlaw import (
     StrengthScatter,
     ViscoelasticBond,
     anisotropic_symmetric_stiffness,
+    validate_hardening_table,
 )
 from .errors import InputError, require_finite_positive, require_range
 from .film import TOPOLOGIES
@@ -82,6 +83,8 @@ class FilmRunConfig:
     # elastoplastic law: yield at yield_strain of bond stretch, hardening slope ratio H/k
     yield_strain: float = 0.1
     hardening_ratio: float = 0.05
+    # optional multilinear backbone: [[stretch / yield stretch, force / yield force], ...] after (1, 1)
+    hardening_table: tuple | None = None
     # viscoelastic law: dashpot c = damping_time_s x k; Maxwell arm k_M = maxwell_ratio x k
     damping_time_s: float = 0.0
     maxwell_ratio: float = 0.0
@@ -117,6 +120,8 @@ class FilmRunConfig:
             raise InputError(f"bond_law must be one of {list(BOND_LAWS)}, got {self.bond_law!r}")
         require_finite_positive("yield_strain", self.yield_strain)
         require_range("hardening_ratio", self.hardening_ratio, 0.0, 1.0, hi_open=True)
+        if self.hardening_table is not None:
+            object.__setattr__(self, "hardening_table", validate_hardening_table(self.hardening_table))
         if not float(self.break_strain) > 0.0:
             raise InputError(f"break_strain must be > 0 (inf: none), got {self.break_strain!r}")
         require_range("damping_time_s", self.damping_time_s, 0.0, math.inf, "s", hi_open=True)
@@ -170,6 +175,7 @@ class FilmRunConfig:
                 break_force_N=fmax,
                 break_strain=self.break_strain,
                 compression=self.compression,
+                hardening_table=None if self.hardening_table is None else tuple(tuple(p) for p in self.hardening_table),
             )
         return ViscoelasticBond(
             stiffness_N_m=k,

@@ -162,6 +162,9 @@ class Model:
                 axis=1,
             )
             self.bond_law_params = wp.array(plastic, dtype=wp.vec3d, device=d)  # (F_y, H, break strain)
+            table = law.table_array()
+            self.hardening_table_size = int(table.shape[0])
+            self.hardening_table = wp.array(table if table.size else np.zeros((1, 2)), dtype=wp.vec2d, device=d)
         if isinstance(law, ViscoelasticBond):
             visco = np.stack(
                 [float(law.damping_N_s_m) * ratio, float(law.maxwell_stiffness_N_m) * ratio, np.full(self.bond_count, float(law.maxwell_time_s))],

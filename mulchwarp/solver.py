@@ -117,7 +117,7 @@ class Solver:
             wp.launch(
                 kernels.bond_forces_elastoplastic,
                 dim=m.bond_count,
-                inputs=[m.bond_nodes, m.bond_params, m.bond_law_params, comp, upd,
+                inputs=[m.bond_nodes, m.bond_params, m.bond_law_params, m.hardening_table, m.hardening_table_size, comp, upd,
                         state_in.node_pos, state_in.sim_step, state_in.bond_broken_step, state_in.bond_failure_force,
                         state_in.bond_rest_length],
                 outputs=[state_out.bond_broken_step, state_out.bond_failure_force, state_out.bond_rest_length, node_force],

@@ -11,12 +11,12 @@ from mulchwarp import kernels, tensile
 from mulchwarp.config import FilmRunConfig
 
 
-def _plastic_force_path(lengths, L0, k, fy, H):
-    """Closed-form elastic-linear-hardening path with elastic unloading (independent of the kernel)."""
+def _plastic_force_path(lengths, L0, k, fy, backbone):
+    """Closed-form elastic-plastic path with elastic unloading for a backbone F(d) (independent of the kernel)."""
     out, lp = [], L0  # plastic rest length
     for d in lengths:
         f_trial = k * (d - lp)
-        f_surface = fy + H * (d - L0 - fy / k)
+        f_surface = backbone(d)
         if f_trial > max(f_surface, fy) and d > L0 + fy / k:
             f = f_surface
             lp = d - f / k
@@ -26,33 +26,62 @@ def _plastic_force_path(lengths, L0, k, fy, H):
     return np.array(out)
 
 
-def test_plastic_bond_load_unload_reload_traces_the_analytic_path():
-    """Single elastoplastic bond: loading past yield, unloading to slack, reloading beyond the old maximum."""
-    k, L0, fy, H = 40.0, 1e-3, 0.004, 4.0  # yield at 10% strain
-    dy = fy / k
-    lengths = np.concatenate([
-        np.linspace(L0, L0 + 4 * dy, 80),  # load past yield
-        np.linspace(L0 + 4 * dy, L0 + 0.5 * dy, 70),  # unload (goes slack: plastic set > 0.5 dy)
-        np.linspace(L0 + 0.5 * dy, L0 + 7 * dy, 120),  # reload, elastic then hardening again
-    ])  # fmt: skip
+def _run_plastic_kernel(lengths, L0, k, fy, H, table):
     d = "cpu"
     rest = wp.array([L0], dtype=wp.float64, device=d)
     broken = wp.array([-1], dtype=wp.int32, device=d)
     ff = wp.zeros(1, dtype=wp.float64, device=d)
+    tab = np.array([(1.0, 1.0), *table]) if table else np.zeros((1, 2))
     got = []
     for length in lengths:
         pos = wp.array([[0.0, 0.0, 0.0], [length, 0.0, 0.0]], dtype=wp.vec3d, device=d)
         force = wp.zeros(2, dtype=wp.vec3d, device=d)
         wp.launch(kernels.bond_forces_elastoplastic, dim=1,
                   inputs=[wp.array([[0, 1]], dtype=wp.vec2i, device=d), wp.array([[L0, k, np.inf]], dtype=wp.vec3d, device=d),
-                          wp.array([[fy, H, np.inf]], dtype=wp.vec3d, device=d), 0, 2, pos, wp.zeros(1, dtype=wp.int32, device=d),
-                          broken, ff, rest],
+                          wp.array([[fy, H, np.inf]], dtype=wp.vec3d, device=d), wp.array(tab, dtype=wp.vec2d, device=d),
+                          len(tab) if table else 0, 0, 2, pos, wp.zeros(1, dtype=wp.int32, device=d), broken, ff, rest],
                   outputs=[broken, ff, rest, force], device=d)  # fmt: skip
         got.append(force.numpy()[0, 0])  # tension pulls node 0 towards +x
-    ref = _plastic_force_path(lengths, L0, k, fy, H)
+    return np.array(got), rest.numpy()[0]
+
+
+def _cycle(L0, dy):
+    return np.concatenate([
+        np.linspace(L0, L0 + 4 * dy, 80),  # load past yield
+        np.linspace(L0 + 4 * dy, L0 + 0.5 * dy, 70),  # unload (goes slack: plastic set > 0.5 dy)
+        np.linspace(L0 + 0.5 * dy, L0 + 7 * dy, 120),  # reload, elastic then hardening again
+    ])  # fmt: skip
+
+
+def test_plastic_bond_load_unload_reload_traces_the_analytic_path():
+    """Single elastoplastic bond: loading past yield, unloading to slack, reloading beyond the old maximum."""
+    k, L0, fy, H = 40.0, 1e-3, 0.004, 4.0  # yield at 10% strain
+    lengths = _cycle(L0, fy / k)
+    got, rest = _run_plastic_kernel(lengths, L0, k, fy, H, None)
+    ref = _plastic_force_path(lengths, L0, k, fy, lambda d: fy + H * (d - L0 - fy / k))
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)
-    assert rest.numpy()[0] > L0  # permanent set
+    assert rest > L0  # permanent set
     assert min(got[80:150]) == 0.0  # went slack on unloading, stays stretched
+
+
+def test_multilinear_hardening_table_traces_the_analytic_path():
+    """A multilinear backbone (steep, then plateau, then stiffer) is followed on load, unload and reload."""
+    k, L0, fy = 40.0, 1e-3, 0.004
+    dy = fy / k
+    table = ((2.0, 1.5), (3.0, 1.55), (6.0, 2.5))  # slopes 0.5, 0.05, 0.32 (< 1), last one continues
+    xs, ys = np.array([1.0] + [p[0] for p in table]), np.array([1.0] + [p[1] for p in table])
+
+    def backbone(d):
+        x = (d - L0) / dy
+        if x >= xs[-1]:
+            return fy * (ys[-1] + (x - xs[-1]) * (ys[-1] - ys[-2]) / (xs[-1] - xs[-2]))
+        return fy * np.interp(x, xs, ys)
+
+    lengths = _cycle(L0, dy)
+    got, _ = _run_plastic_kernel(lengths, L0, k, fy, 0.0, table)
+    np.testing.assert_allclose(got, _plastic_force_path(lengths, L0, k, fy, backbone), rtol=1e-9, atol=1e-12)
+    with pytest.raises(mw.InputError, match="slope"):
+        mw.ElastoplasticBond(k, fy, hardening_table=((2.0, 3.5),))  # steeper than elastic
 
 
 def _pair(law, velocity):
