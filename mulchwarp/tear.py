@@ -172,12 +172,13 @@ def summarize(setup: TearSetup, result, resolved: dict, reference, out: Path) ->
     # Tearing phase as the standard's mean: the tear front between 20% and 80% of the unslit length.
     phase = (torn >= 0.2 * remaining) & (torn <= 0.8 * remaining)
     complete = torn >= remaining - 1.5 * cfg.spacing_m
-    tear_elong = float(e[np.argmax(complete)]) if complete.any() else result.separation_elongation
+    tear_elong = float(e[np.argmax(complete)]) if complete.any() else None  # None: the tear never reached the end
     summary = {
         **common_summary(result, setup.model, peak, resolved, out),
         "peak_tear_force_N": peak,
         "mean_tear_force_N": float(f[phase].mean()) if phase.any() else None,
         "tearing_phase_displacement_m": [float(d[phase].min()), float(d[phase].max())] if phase.any() else None,
+        "tear_completed": bool(complete.any()),
         "tear_elongation": tear_elong,
         # The paper does not define its tear elongation; against the specimen length it reads:
         "tear_elongation_vs_specimen_length": None if tear_elong is None else tear_elong * cfg.slit_length_m / cfg.length_m,
