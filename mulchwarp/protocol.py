@@ -49,7 +49,8 @@ class ProtocolSpec:
         dt_s: time step [s].
         max_elongation: stop when displacement / gauge length exceeds this.
         frame_count: target number of output frames up to ``max_elongation``.
-        usd_every: write every n-th output frame to USD (and keep it for pictures).
+        usd_every: write every n-th output frame to USD (and keep it for pictures); raised
+            automatically so that a run to ``max_elongation`` stays within ``usd_budget_mb``.
         tail_elongation, tail_wave_transits: after separation keep running for this much more
             elongation, or this many elastic-wave transits of the gauge length, whichever is longer
             (so the pieces have time to spring back, or not).
@@ -70,6 +71,7 @@ class ProtocolSpec:
     max_elongation: float
     frame_count: int = 1000
     usd_every: int = 5
+    usd_budget_mb: float = 100.0
     tail_elongation: float = 0.05
     tail_wave_transits: float = 50.0
     dense_until_elongation: float = 0.03
@@ -135,6 +137,13 @@ class ProtocolResult:
         return self.rows[:, self.columns.index(name)] if self.rows.size else np.zeros(0)
 
 
+def usd_frames_within(model: Model, budget_mb: float) -> int:
+    """How many USD frames fit in ``budget_mb``: per frame float32 points of the mesh, the nodes and
+    two per bond (curves), and a float strain per bond."""
+    bytes_per_frame = 12 * (2 * model.node_count + 2 * model.bond_count) + 4 * model.bond_count
+    return max(2, int(budget_mb * 1e6 / bytes_per_frame))
+
+
 def write_json_atomic(path, data) -> None:
     """Write JSON to ``path`` via a temporary file and rename (never a half-written file)."""
     from .usd import _json_default
@@ -176,7 +185,7 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
     out_dir.mkdir(parents=True, exist_ok=True)
     columns = [*BASE_COLUMNS, "force_fixed_clamp_N", "broken_bonds", *spec.columns.keys(), "kinetic_energy_J", "elastic_energy_J"]
     csv_path = out_dir / "curve.csv"
-    usd_every = max(1, int(spec.usd_every))
+    usd_every = max(1, int(spec.usd_every), int(math.ceil(max(1, spec.frame_count) / usd_frames_within(model, spec.usd_budget_mb))))
     frame_time_s = steps_per_frame * dt * usd_every
     writer = UsdRunWriter(usd_path, model, 1.0 / frame_time_s, usd_metadata) if usd_path is not None else None
     rows: list = []
