@@ -13,10 +13,12 @@ from .bonds import (
     bond_forces_viscoelastic,
     bond_measure,
 )
-from . import bonds, nodes
+from . import bonds, nodes  # noqa: F401 - the modules themselves, for wp.load_module
 from .nodes import group_force_sum, node_integrate, node_measure
 
 __all__ = [
+    "bonds",
+    "nodes",
     "LAW_ELASTIC",
     "LAW_ELASTOPLASTIC",
     "LAW_VISCOELASTIC",

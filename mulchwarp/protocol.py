@@ -129,8 +129,6 @@ class ProtocolResult:
     wall_s: float
     first_break: dict | None
     separation_elongation: float | None
-    final_state_pos_m: np.ndarray
-    final_bond_intact: np.ndarray
     final_bond_rest_length_m: np.ndarray
 
     def column(self, name: str) -> np.ndarray:
@@ -195,8 +193,6 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
     separation_elongation = None
     broken_prev = 0
     stop_at_step = None
-    pos_np = model.film.node_pos_m
-    intact_np = np.ones(model.bond_count, dtype=bool)
     show = sys.stderr.isatty() if progress is None else progress
     bar = None
     if show:
@@ -276,8 +272,6 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
         wall_s=wall,
         first_break=first_break,
         separation_elongation=separation_elongation,
-        final_state_pos_m=pos_np,
-        final_bond_intact=intact_np,
         final_bond_rest_length_m=state.bond_rest_length.numpy(),
     )
 
@@ -493,7 +487,6 @@ def load_result(run_dir) -> ProtocolResult:
         Frame(k, float(ts), float(np.interp(ts, t, e)), run.node_pos_m[k], run.bond_intact[k], run.bond_strain[k])
         for k, ts in enumerate(run.time_s)
     ]
-    last = frames[-1] if frames else None
     return ProtocolResult(
         status=summary["status"],
         message=summary["message"],
@@ -504,8 +497,6 @@ def load_result(run_dir) -> ProtocolResult:
         wall_s=float(summary["wall_time_s"]),
         first_break=summary.get("first_break") or summary.get("first_break_position"),
         separation_elongation=summary.get("elongation_at_separation"),
-        final_state_pos_m=None if last is None else last.node_pos_m,
-        final_bond_intact=None if last is None else last.bond_intact,
         final_bond_rest_length_m=None,
     )
 

@@ -154,7 +154,7 @@ def summarize(setup: TensileSetup, result, resolved: dict, reference, out: Path)
         "elongation_at_peak": float(e[ipk]) if e.size else 0.0,
         "elongation_at_first_break": first_break_elong,
         "elongation_at_separation": result.separation_elongation,
-        "first_break_position": None if first is None else {"along": first["along"], "across": first["across"], **first},
+        "first_break_position": first,  # along / across: 0..1 from the fixed clamp / the y = 0 edge
         "min_width_ratio_at_peak": float(result.column("min_width_ratio")[ipk]) if f.size else None,
         "mid_width_ratio_at_peak": float(result.column("mid_width_ratio")[ipk]) if f.size else None,
         "final_length_ratio": final_length,
