@@ -55,16 +55,23 @@ def node_integrate(
     force = node_force[i]
     pos = node_pos_in[i]
     vel = node_vel_in[i]
-    drive = node_drive_velocity[i]
-    for a in range(3):
-        if (locked >> a) & 1:
-            vel[a] = drive[a]
-            if drive[a] != wp.float64(0.0):
-                pos[a] = pos[a] + dt * drive[a]
-        else:
-            f = cundall_damped(force[a] + gravity[a] / inv_mass, vel[a], damping)
-            vel[a] = vel[a] + dt * f * inv_mass
-            pos[a] = pos[a] + dt * vel[a]
+    if locked == 0:  # fast path of a free node (same arithmetic as the per-axis branch below)
+        f = force + gravity / inv_mass
+        for a in range(3):
+            f[a] = cundall_damped(f[a], vel[a], damping)
+        vel = vel + (f * dt) * inv_mass
+        pos = pos + vel * dt
+    else:
+        drive = node_drive_velocity[i]
+        for a in range(3):
+            if (locked >> a) & 1:
+                vel[a] = drive[a]
+                if drive[a] != wp.float64(0.0):
+                    pos[a] = pos[a] + dt * drive[a]
+            else:
+                f_a = cundall_damped(force[a] + gravity[a] / inv_mass, vel[a], damping)
+                vel[a] = vel[a] + dt * f_a * inv_mass
+                pos[a] = pos[a] + dt * vel[a]
     node_pos_out[i] = pos
     node_vel_out[i] = vel
     node_force[i] = wp.vec3d()
