@@ -218,3 +218,28 @@ def test_benchmark_runs(tmp_path):
     r = _run([str(ROOT / "tools" / "bench.py"), "--sizes", "300", "--seconds", "0.2", "--devices", "cpu"], tmp_path)
     assert r.returncode == 0, r.stderr
     assert "steps/s" in r.stdout and "\ncpu " in r.stdout
+
+
+LAW_FLAGS = {
+    "elastic": [],
+    "elastoplastic": ["--bond-law", "elastoplastic", "--yield-strain", "0.2", "--hardening-ratio", "0.1", "--break-strain", "1.5"],
+    "viscoelastic": ["--bond-law", "viscoelastic", "--damping-time-s", "2e-6", "--maxwell-ratio", "0.5", "--maxwell-time-s", "1e-3"],
+    "anisotropic+weibull": ["--td-stiffness-ratio", "0.7", "--td-strength-ratio", "0.8", "--weibull-modulus", "6", "--seed", "2"],
+}
+
+
+@pytest.mark.parametrize("law", sorted(LAW_FLAGS))
+@pytest.mark.parametrize("command", ["tensile", "tear"])
+def test_every_law_runs_in_both_protocols(tmp_path, law, command):
+    """Each bond law and modifier runs in both protocols from the CLI and is recorded in the summary."""
+    from mulchwarp.cli import main
+
+    size = (["--width-mm", "4", "--length-mm", "12"] if command == "tensile"
+            else ["--width-mm", "8", "--length-mm", "16", "--slit-mm", "8", "--clamp-mm", "3", "--max-elongation", "2"])  # fmt: skip
+    out = tmp_path / "run"
+    args = [command, *size, "--speedup", "1000", "--frames", "40", "--no-usd", "--quiet", "--out", str(out), *LAW_FLAGS[law]]
+    assert main(args) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["bond_law"]["name"] == ("elastic" if "+" in law else law)
+    assert summary["status"] in ("separated", "max_elongation")
+    assert summary["steps"] > 0
