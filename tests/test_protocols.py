@@ -1,6 +1,7 @@
 """Tensile and tear protocols on small specimens: outputs, quasi-static insensitivity, CLI = scene, bad flags."""
 
 import csv
+import dataclasses
 import json
 import subprocess
 import sys
@@ -243,3 +244,14 @@ def test_every_law_runs_in_both_protocols(tmp_path, law, command):
     assert summary["bond_law"]["name"] == ("elastic" if "+" in law else law)
     assert summary["status"] in ("separated", "max_elongation")
     assert summary["steps"] > 0
+
+
+def test_example_config_is_the_default():
+    """scenes/tensile_paper.toml, with its units converted, equals the default TensileConfig."""
+    from mulchwarp.config import load_config
+
+    cfg = load_config(tensile.TensileConfig, ROOT / "scenes" / "tensile_paper.toml")
+    default = tensile.TensileConfig()
+    for f in dataclasses.fields(default):
+        a, b = getattr(cfg, f.name), getattr(default, f.name)
+        assert a == pytest.approx(b, rel=1e-12) if isinstance(b, float) else a == b, f.name
