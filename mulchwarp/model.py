@@ -109,6 +109,7 @@ class Model:
         self.bond_count = film.bond_count
         self.facet_count = film.facet_count
         self.node_radius_m = material.node_radius_m
+        self._stable_dt_s: float | None = None
 
         mass = material.areal_density_kg_m2 * film.node_area_m2 * builder.mass_scale
         if not np.all(mass > 0.0):
@@ -187,7 +188,13 @@ class Model:
         lambda_i = sum_b k_b (1/m_i + [j not locked] / sqrt(m_i m_j)) over the bonds b = (i, j).
         A Maxwell arm adds its stiffness; a Kelvin-Voigt dashpot shortens the step by the
         factor sqrt(1 + zeta^2) - zeta of the most damped mode.
+        The model is static, so the bound is computed once and kept.
         """
+        if self._stable_dt_s is None:
+            self._stable_dt_s = self._stable_time_step_bound()
+        return self._stable_dt_s
+
+    def _stable_time_step_bound(self) -> float:
         k = self.bond_stiffness_np.copy()
         if isinstance(self.bond_law, ViscoelasticBond):
             k = k * (1.0 + float(self.bond_law.maxwell_stiffness_N_m) / float(self.bond_law.stiffness_N_m))

@@ -79,7 +79,6 @@ class Solver:
             raise InputError(f"graph_steps must be an integer >= 1, got {graph_steps!r}")
         self.graph_steps = int(graph_steps)
         self.max_speed_m_s = float(max_speed_m_s) if max_speed_m_s is not None else 100.0 * model.material.wave_speed_m_s
-        self.stable_dt_s = model.stable_time_step()
         self.enforce_stable_dt = bool(enforce_stable_dt)
         d = model.device
         self._node_force = wp.zeros(model.node_count, dtype=wp.vec3d, device=d)
@@ -91,6 +90,11 @@ class Solver:
         self._graphs: dict = {}
         self.last_dt_s: float | None = None
         self._checked_dt_s: float | None = None
+
+    @property
+    def stable_dt_s(self) -> float:
+        """The model's stable time-step bound [s]."""
+        return self.model.stable_time_step()
 
     # -- one step ---------------------------------------------------------------------------
 
