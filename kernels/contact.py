@@ -16,8 +16,15 @@ facets, both of half-thickness r = D/2.
   facet's nodes away (along the facet normal, or away from the edge), split by their
   barycentric weights, with the same velocity rule: a needle tip or a tine edge thinner
   than the spacing cannot pass between the nodes.
-* ``node_body_penetration`` (over nodes) / ``vertex_facet_penetration``: the largest
-  overlap of the film's thickness with a body, for the reports.
+* ``sphere_facet_contact`` (over facets): a sphere smaller than the spacing (a needle) is
+  tested exactly against every intact facet, with the side of each facet it is on kept
+  in the state (a facet that crossed it in one fast step is pushed back).
+* ``bond_body_contact`` (over bonds): bond capsules against mesh bodies (5 samples) and
+  spheres (exact closest point).
+* Per-step kernels run over candidate lists (``active_*``) made on the host before each
+  captured chunk (:meth:`mulchwarp.bodies.BodyContact.prepare`).
+* ``node_body_penetration`` (over nodes) / ``sphere_facet_penetration`` (over facets): the
+  largest overlap of the film's thickness with a body, for the reports.
 
 Units: positions [m], velocities [m/s], time [s], mass [kg], impulse [N s].
 """
@@ -258,14 +265,25 @@ def node_body_contact(
     body_rotation_prev: wp.array(dtype=wp.mat33d),
     node_pos: wp.array(dtype=wp.vec3d),
     node_vel: wp.array(dtype=wp.vec3d),
+    first_pass: wp.int32,
     # out
     node_contact_impulse: wp.array(dtype=wp.vec3d),
     node_contact_body: wp.array(dtype=wp.int32),
+    # the candidates near a body (rebuilt on the host before each captured chunk): active_nodes[:active_count[0]]
+    active_nodes: wp.array(dtype=wp.int32),
+    active_count: wp.array(dtype=wp.int32),
 ):
-    """Project free nodes out of every body and apply the contact and friction velocity change, over nodes."""
-    i = wp.tid()
-    node_contact_impulse[i] = wp.vec3d()
-    node_contact_body[i] = -1
+    """Project free nodes out of every body and apply the contact and friction velocity change, over nodes.
+
+    The first pass of a step clears the nodes' contact impulses and bodies; later passes (after
+    the facet corrections of an iteration) add to them."""
+    slot = wp.tid()
+    if slot >= active_count[0]:
+        return
+    i = active_nodes[slot]
+    if first_pass != 0:
+        node_contact_impulse[i] = wp.vec3d()
+        node_contact_body[i] = -1
     if node_dof_locked[i] != 0:
         return
     x = node_pos[i]
@@ -294,7 +312,7 @@ def node_body_contact(
             node_contact_body[i] = b
     node_pos[i] = x
     node_vel[i] = v
-    node_contact_impulse[i] = (v - v0) * node_mass[i]
+    node_contact_impulse[i] = node_contact_impulse[i] + (v - v0) * node_mass[i]
 
 
 @wp.kernel
@@ -305,17 +323,112 @@ def film_points_f32(node_pos: wp.array(dtype=wp.vec3d), points: wp.array(dtype=w
     points[i] = wp.vec3(wp.float32(p[0]), wp.float32(p[1]), wp.float32(p[2]))
 
 
+@wp.func
+def facet_intact(facet_bonds: wp.array(dtype=wp.vec3i), bond_broken_step: wp.array(dtype=wp.int64), f: wp.int32) -> wp.bool:
+    """A facet is a contact surface while none of its edge bonds is broken (a torn facet is a hole)."""
+    fb = facet_bonds[f]
+    for m in range(3):
+        if fb[m] >= 0:
+            if bond_broken_step[fb[m]] >= wp.int64(0):
+                return False
+    return True
+
+
+@wp.func
+def push_facet(
+    tri: wp.vec3i,
+    w: wp.vec3d,
+    push: wp.vec3d,
+    pen: wp.float64,
+    vb: wp.vec3d,
+    mu: wp.float64,
+    b: wp.int32,
+    node_dof_locked: wp.array(dtype=wp.int32),
+    node_vel: wp.array(dtype=wp.vec3d),
+    node_push: wp.array(dtype=wp.vec3d),
+    node_push_dv: wp.array(dtype=wp.vec3d),
+    node_push_count: wp.array(dtype=wp.int32),
+    node_contact_body: wp.array(dtype=wp.int32),
+):
+    """Move facet point sum_m w_m x_m by pen along push (the least-squares split over its nodes), with an
+    inelastic normal velocity and Coulomb friction against the body's velocity vb; accumulated per node."""
+    w2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+    vf = node_vel[tri[0]] * w[0] + node_vel[tri[1]] * w[1] + node_vel[tri[2]] * w[2]
+    dvn = wp.dot(vb - vf, push)
+    for m in range(3):
+        node = tri[m]
+        if node_dof_locked[node] != 0:
+            continue
+        dv = wp.vec3d()
+        if dvn > wp.float64(0.0):
+            dv = push * (dvn * w[m] / w2)
+            vt = (node_vel[node] - vb) - push * wp.dot(node_vel[node] - vb, push)
+            vt_len = wp.length(vt)
+            if vt_len > wp.float64(0.0):
+                dv = dv - vt * (wp.min(wp.float64(1.0), mu * wp.length(dv) / vt_len))
+        wp.atomic_add(node_push, node, push * (pen * w[m] / w2))
+        wp.atomic_add(node_push_dv, node, dv)
+        wp.atomic_add(node_push_count, node, 1)
+        node_contact_body[node] = b
+
+
+@wp.func
+def sphere_facet_overlap(
+    centre: wp.vec3d, radius: wp.float64, pa: wp.vec3d, pb: wp.vec3d, pc: wp.vec3d, contact_radius: wp.float64, side: wp.int32
+) -> wp.vec4d:
+    """(direction to push the facet, overlap of the facet's thickness with the sphere); overlap <= 0: apart, or the
+    closest point is a corner (the node's own sphere test handles it).
+
+    ``side`` (+1 / -1, 0 unknown) is the side of the facet's plane (along its normal) the centre was on while apart:
+    a facet found with the centre on the other side, over its interior and within a radius, has been crossed in
+    one fast step (a snap of the film) and is pushed back through, not further out the wrong way.
+    """
+    w = closest_on_triangle(centre, pa, pb, pc)
+    zeros = wp.int32(0)
+    for m in range(3):
+        if w[m] <= wp.float64(0.0):
+            zeros += 1
+    if zeros >= 2:
+        return wp.vec4d(wp.float64(0.0), wp.float64(0.0), wp.float64(1.0), wp.float64(-1.0))
+    c = pa * w[0] + pb * w[1] + pc * w[2]
+    d = c - centre
+    dist = wp.length(d)
+    reach = radius + contact_radius
+    nf = wp.cross(pb - pa, pc - pa)
+    nl = wp.length(nf)
+    if zeros == 0 and side != 0 and nl > wp.float64(0.0) and dist < reach + radius:
+        now = wp.dot(centre - c, nf / nl)
+        if (now > wp.float64(0.0) and side < 0) or (now < wp.float64(0.0) and side > 0):
+            n = nf * (wp.float64(side) / nl)  # back to the centre's side... of the facet: the facet moves away from it
+            n = -n
+            return wp.vec4d(n[0], n[1], n[2], reach + dist)
+    n = wp.vec3d(wp.float64(0.0), wp.float64(0.0), wp.float64(1.0))
+    if dist > wp.float64(0.0):
+        n = d / dist
+    return wp.vec4d(n[0], n[1], n[2], reach - dist)
+
+
+@wp.func
+def facet_side_now(centre: wp.vec3d, pa: wp.vec3d, pb: wp.vec3d, pc: wp.vec3d) -> wp.int32:
+    """Which side (+1 / -1) of triangle abc's plane, along its normal (b - a) x (c - a), the point is on."""
+    if wp.dot(centre - pa, wp.cross(pb - pa, pc - pa)) >= wp.float64(0.0):
+        return 1
+    return -1
+
+
 @wp.kernel
 def body_vertex_facet_contact(
     # model
-    node_mass: wp.array(dtype=wp.float64),
     node_dof_locked: wp.array(dtype=wp.int32),
     facet_nodes: wp.array(dtype=wp.vec3i),
+    facet_bonds: wp.array(dtype=wp.vec3i),
     contact_radius: wp.float64,
     margin: wp.float64,
     film_mesh: wp.uint64,
     vertex_pos0: wp.array(dtype=wp.vec3d),
+    vertex_normal0: wp.array(dtype=wp.vec3d),
     vertex_body: wp.array(dtype=wp.int32),
+    body_watertight_reach: wp.array(dtype=wp.float64),
     body_pivot0: wp.array(dtype=wp.vec3d),
     body_friction: wp.array(dtype=wp.float64),
     dt: wp.float64,
@@ -327,6 +440,7 @@ def body_vertex_facet_contact(
     body_rotation: wp.array(dtype=wp.mat33d),
     body_pivot_prev: wp.array(dtype=wp.vec3d),
     body_rotation_prev: wp.array(dtype=wp.mat33d),
+    bond_broken_step: wp.array(dtype=wp.int64),
     node_pos: wp.array(dtype=wp.vec3d),
     node_vel: wp.array(dtype=wp.vec3d),
     # out (accumulated; applied as their mean by apply_facet_pushes)
@@ -335,29 +449,36 @@ def body_vertex_facet_contact(
     node_push_count: wp.array(dtype=wp.int32),
     node_contact_body: wp.array(dtype=wp.int32),
 ):
-    """Keep film facets at distance r from every sharp body vertex (thin tools, needle tips), over body vertices.
+    """Keep intact film facets at distance r from every sharp body vertex (thin tools, needle tips), over body vertices.
 
-    Several vertices may press on one facet: each writes the correction it alone would need,
-    and ``apply_facet_pushes`` applies their mean to each node (a sum would over-push).
+    Which side of a facet the film belongs to: for a closed body, the side the vertex's outward
+    normal points to (a facet found behind the vertex by more than r plus this step's relative
+    travel is on the far side of the tool and left alone); for an open sheet, the side of the
+    vertex's previous position. Several vertices may press on one facet: each writes the
+    correction it alone would need, and ``apply_facet_pushes`` applies their mean to each node.
     """
     k = wp.tid()
     b = vertex_body[k]
     p0 = body_pivot0[b]
     x = body_pivot[b] + body_rotation[b] * (vertex_pos0[k] - p0)
     xp = body_pivot_prev[b] + body_rotation_prev[b] * (vertex_pos0[k] - p0)
+    n_vertex = body_rotation[b] * vertex_normal0[k]
+    closed = body_watertight_reach[b] > wp.float64(0.0)
     reach = contact_radius + margin
     lo = wp.vec3(wp.float32(x[0] - reach), wp.float32(x[1] - reach), wp.float32(x[2] - reach))
     hi = wp.vec3(wp.float32(x[0] + reach), wp.float32(x[1] + reach), wp.float32(x[2] + reach))
     query = wp.mesh_query_aabb(film_mesh, lo, hi)
     f = wp.int32(0)
     vb = body_point_velocity(x, body_pivot[b], body_velocity[b], body_omega[b])
+    zero = wp.float64(0.0)
     while wp.mesh_query_next(query, f):
+        if not facet_intact(facet_bonds, bond_broken_step, f):
+            continue
         tri = facet_nodes[f]
         pa = node_pos[tri[0]]
         pb = node_pos[tri[1]]
         pc = node_pos[tri[2]]
         w = closest_on_triangle(x, pa, pb, pc)
-        zero = wp.float64(0.0)
         zeros = wp.int32(0)
         for m in range(3):
             if w[m] <= zero:
@@ -373,11 +494,22 @@ def body_vertex_facet_contact(
         push = wp.vec3d()
         pen = zero
         if zeros == 0:  # inside the facet: keep the vertex on its side of the facet's thickness
-            side = wp.float64(1.0)
-            if wp.dot(xp - c, nf) < zero:
-                side = wp.float64(-1.0)
-            pen = contact_radius - wp.dot(x - c, nf) * side
-            push = nf * (-side)  # the film moves away from the vertex
+            if closed:
+                n_out = nf
+                if wp.dot(nf, n_vertex) < zero:
+                    n_out = -nf
+                s = wp.dot(c - x, n_out)  # where the facet is, along the vertex's outward normal
+                vf = node_vel[tri[0]] * w[0] + node_vel[tri[1]] * w[1] + node_vel[tri[2]] * w[2]
+                if s < -(contact_radius + wp.float64(2.0) * wp.length(vb - vf) * dt):
+                    continue  # behind the vertex: the far side of the tool
+                pen = contact_radius - s
+                push = n_out
+            else:
+                side = wp.float64(1.0)
+                if wp.dot(xp - c, nf) < zero:
+                    side = wp.float64(-1.0)
+                pen = contact_radius - wp.dot(x - c, nf) * side
+                push = nf * (-side)  # the film moves away from the vertex
         else:  # on an edge: the bond's capsule of radius r
             d = x - c
             dist = wp.length(d)
@@ -387,25 +519,113 @@ def body_vertex_facet_contact(
             push = d * (-wp.float64(1.0) / dist)
         if pen <= zero:
             continue
-        w2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-        vf = node_vel[tri[0]] * w[0] + node_vel[tri[1]] * w[1] + node_vel[tri[2]] * w[2]
-        dvn = wp.dot(vb - vf, push)
-        mu = body_friction[b]
-        for m in range(3):
-            node = tri[m]
-            if node_dof_locked[node] != 0:
-                continue
-            dv = wp.vec3d()
-            if dvn > wp.float64(0.0):
-                dv = push * (dvn * w[m] / w2)
-                vt = (node_vel[node] - vb) - push * wp.dot(node_vel[node] - vb, push)
-                vt_len = wp.length(vt)
-                if vt_len > wp.float64(0.0):
-                    dv = dv - vt * (wp.min(wp.float64(1.0), mu * wp.length(dv) / vt_len))
-            wp.atomic_add(node_push, node, push * (pen * w[m] / w2))
-            wp.atomic_add(node_push_dv, node, dv)
-            wp.atomic_add(node_push_count, node, 1)
-            node_contact_body[node] = b
+        push_facet(tri, w, push, pen, vb, body_friction[b], b, node_dof_locked, node_vel, node_push, node_push_dv, node_push_count,
+                   node_contact_body)  # fmt: skip
+
+
+@wp.kernel
+def sphere_facet_contact(
+    # model
+    node_dof_locked: wp.array(dtype=wp.int32),
+    facet_nodes: wp.array(dtype=wp.vec3i),
+    facet_bonds: wp.array(dtype=wp.vec3i),
+    contact_radius: wp.float64,
+    body_count: wp.int32,
+    body_kind: wp.array(dtype=wp.int32),
+    body_sphere_radius: wp.array(dtype=wp.float64),
+    body_facet_test: wp.array(dtype=wp.int32),
+    body_pivot0: wp.array(dtype=wp.vec3d),
+    body_center0: wp.array(dtype=wp.vec3d),
+    body_friction: wp.array(dtype=wp.float64),
+    # control
+    body_velocity: wp.array(dtype=wp.vec3d),
+    body_omega: wp.array(dtype=wp.vec3d),
+    # state
+    body_pivot: wp.array(dtype=wp.vec3d),
+    body_rotation: wp.array(dtype=wp.mat33d),
+    bond_broken_step: wp.array(dtype=wp.int64),
+    node_pos: wp.array(dtype=wp.vec3d),
+    node_vel: wp.array(dtype=wp.vec3d),
+    # state in-out: per facet and body, the side of the facet the sphere's centre is on while apart (0: not yet seen)
+    facet_side: wp.array2d(dtype=wp.int32),
+    # out (accumulated; applied as their mean by apply_facet_pushes)
+    node_push: wp.array(dtype=wp.vec3d),
+    node_push_dv: wp.array(dtype=wp.vec3d),
+    node_push_count: wp.array(dtype=wp.int32),
+    node_contact_body: wp.array(dtype=wp.int32),
+    # the candidates near a body (rebuilt on the host before each captured chunk): active_facets[:active_count[0]]
+    active_facets: wp.array(dtype=wp.int32),
+    active_count: wp.array(dtype=wp.int32),
+):
+    """Keep every intact facet's thickness out of the sphere bodies (exact: closest point of the triangle to the
+    centre), over facets. A sphere smaller than the spacing (a needle) cannot pass between the nodes, and a facet
+    that crossed the sphere in one fast step is pushed back (``facet_side``)."""
+    slot = wp.tid()
+    if slot >= active_count[0]:
+        return
+    f = active_facets[slot]
+    if not facet_intact(facet_bonds, bond_broken_step, f):
+        return
+    tri = facet_nodes[f]
+    pa = node_pos[tri[0]]
+    pb = node_pos[tri[1]]
+    pc = node_pos[tri[2]]
+    for b in range(body_count):
+        if body_kind[b] != BODY_SPHERE or body_facet_test[b] == 0:
+            continue
+        centre = body_pivot[b] + body_rotation[b] * (body_center0[b] - body_pivot0[b])
+        radius = body_sphere_radius[b]
+        reach = wp.float64(2.0) * radius + contact_radius  # the facet's side is kept while it is within a radius
+        lo = wp.min(wp.min(pa, pb), pc)
+        hi = wp.max(wp.max(pa, pb), pc)
+        far = centre[0] > hi[0] + reach or centre[1] > hi[1] + reach or centre[2] > hi[2] + reach
+        far = far or centre[0] < lo[0] - reach or centre[1] < lo[1] - reach or centre[2] < lo[2] - reach
+        if far:
+            facet_side[f, b] = facet_side_now(centre, pa, pb, pc)
+            continue
+        g = sphere_facet_overlap(centre, radius, pa, pb, pc, contact_radius, facet_side[f, b])
+        if g[3] <= wp.float64(0.0):
+            facet_side[f, b] = facet_side_now(centre, pa, pb, pc)
+            continue
+        w = closest_on_triangle(centre, pa, pb, pc)
+        n = wp.vec3d(g[0], g[1], g[2])
+        vb = body_point_velocity(pa * w[0] + pb * w[1] + pc * w[2], body_pivot[b], body_velocity[b], body_omega[b])
+        push_facet(tri, w, n, g[3], vb, body_friction[b], b, node_dof_locked, node_vel, node_push, node_push_dv, node_push_count,
+                   node_contact_body)  # fmt: skip
+
+
+@wp.kernel
+def sphere_facet_penetration(
+    facet_nodes: wp.array(dtype=wp.vec3i),
+    facet_bonds: wp.array(dtype=wp.vec3i),
+    contact_radius: wp.float64,
+    body_count: wp.int32,
+    body_kind: wp.array(dtype=wp.int32),
+    body_sphere_radius: wp.array(dtype=wp.float64),
+    body_facet_test: wp.array(dtype=wp.int32),
+    body_pivot0: wp.array(dtype=wp.vec3d),
+    body_center0: wp.array(dtype=wp.vec3d),
+    body_pivot: wp.array(dtype=wp.vec3d),
+    body_rotation: wp.array(dtype=wp.mat33d),
+    bond_broken_step: wp.array(dtype=wp.int64),
+    node_pos: wp.array(dtype=wp.vec3d),
+    facet_side: wp.array2d(dtype=wp.int32),
+    max_penetration_m: wp.array(dtype=wp.float64),
+):
+    """Largest overlap of an intact facet's thickness with a sphere body (a crossed facet counts its whole depth),
+    over facets (for the reports)."""
+    f = wp.tid()
+    if not facet_intact(facet_bonds, bond_broken_step, f):
+        return
+    tri = facet_nodes[f]
+    for b in range(body_count):
+        if body_kind[b] != BODY_SPHERE or body_facet_test[b] == 0:
+            continue
+        centre = body_pivot[b] + body_rotation[b] * (body_center0[b] - body_pivot0[b])
+        g = sphere_facet_overlap(centre, body_sphere_radius[b], node_pos[tri[0]], node_pos[tri[1]], node_pos[tri[2]], contact_radius,
+                                 facet_side[f, b])  # fmt: skip
+        if g[3] > wp.float64(0.0):
+            wp.atomic_max(max_penetration_m, 0, g[3])
 
 
 @wp.func
@@ -429,6 +649,7 @@ def bond_body_contact(
     body_mesh: wp.array(dtype=wp.uint64),
     body_plane_normal: wp.array(dtype=wp.vec3d),
     body_sphere_radius: wp.array(dtype=wp.float64),
+    body_facet_test: wp.array(dtype=wp.int32),
     body_pivot0: wp.array(dtype=wp.vec3d),
     body_center0: wp.array(dtype=wp.vec3d),
     body_bound_radius: wp.array(dtype=wp.float64),
@@ -442,6 +663,8 @@ def bond_body_contact(
     body_pivot_prev: wp.array(dtype=wp.vec3d),
     body_rotation_prev: wp.array(dtype=wp.mat33d),
     bond_broken_step: wp.array(dtype=wp.int64),
+    bond_facets: wp.array(dtype=wp.vec2i),
+    facet_bonds: wp.array(dtype=wp.vec3i),
     node_pos: wp.array(dtype=wp.vec3d),
     node_vel: wp.array(dtype=wp.vec3d),
     # out (accumulated, applied by apply_facet_pushes)
@@ -449,6 +672,9 @@ def bond_body_contact(
     node_push_dv: wp.array(dtype=wp.vec3d),
     node_push_count: wp.array(dtype=wp.int32),
     node_contact_body: wp.array(dtype=wp.int32),
+    # the candidates near a body (rebuilt on the host before each captured chunk): active_bonds[:active_count[0]]
+    active_bonds: wp.array(dtype=wp.int32),
+    active_count: wp.array(dtype=wp.int32),
 ):
     """Keep every intact bond's capsule (radius r) out of the mesh bodies, over bonds.
 
@@ -457,7 +683,10 @@ def bond_body_contact(
     over a probe must not cut through it), split between its nodes. Bonds farther from a
     body than its bounding sphere are skipped at once.
     """
-    bi = wp.tid()
+    slot = wp.tid()
+    if slot >= active_count[0]:
+        return
+    bi = active_bonds[slot]
     if bond_broken_step[bi] >= wp.int64(0):
         return
     ij = bond_nodes[bi]
@@ -475,6 +704,45 @@ def bond_body_contact(
             continue
         centre = body_pivot[b] + body_rotation[b] * (body_center0[b] - body_pivot0[b])
         if segment_point_distance(centre, xi, xj) > body_bound_radius[b] + contact_radius:
+            continue
+        if body_kind[b] == BODY_SPHERE:  # exact: the segment's closest point to the centre, pushed radially
+            covered = wp.bool(False)  # an intact facet on this bond: sphere_facet_contact tests its edges
+            for m in range(2):
+                if body_facet_test[b] == 0:
+                    break
+                if bond_facets[bi][m] >= 0:
+                    if facet_intact(facet_bonds, bond_broken_step, bond_facets[bi][m]):
+                        covered = True
+            if covered:
+                continue
+            t = wp.clamp(wp.dot(centre - xi, axis) / (length * length), wp.float64(0.0), wp.float64(1.0))
+            if t <= wp.float64(0.0) or t >= wp.float64(1.0):
+                continue  # at an end: that node's sphere handles it
+            d = xi * (wp.float64(1.0) - t) + xj * t - centre
+            dist = wp.length(d)
+            pen = body_sphere_radius[b] + contact_radius - dist
+            if pen <= wp.float64(0.0) or dist <= wp.float64(0.0):
+                continue
+            n = d / dist
+            x = centre + d
+            v = vi * (wp.float64(1.0) - t) + vj * t
+            vb = body_point_velocity(x, body_pivot[b], body_velocity[b], body_omega[b])
+            w2 = (wp.float64(1.0) - t) * (wp.float64(1.0) - t) + t * t
+            dvn = wp.dot(vb - v, n)
+            for m in range(2):
+                node = ij[m]
+                if node_dof_locked[node] != 0:
+                    continue
+                w = wp.float64(1.0) - t
+                if m == 1:
+                    w = t
+                dv = wp.vec3d()
+                if dvn > wp.float64(0.0):
+                    dv = n * (dvn * w / w2)
+                wp.atomic_add(node_push, node, n * (pen * w / w2))
+                wp.atomic_add(node_push_dv, node, dv)
+                wp.atomic_add(node_push_count, node, 1)
+                node_contact_body[node] = b
             continue
         for k in range(samples):
             t = wp.float64(k + 1) / wp.float64(samples + 1)
@@ -518,16 +786,23 @@ def apply_facet_pushes(
     node_push: wp.array(dtype=wp.vec3d),
     node_push_dv: wp.array(dtype=wp.vec3d),
     node_push_count: wp.array(dtype=wp.int32),
+    relaxation: wp.float64,
     node_pos: wp.array(dtype=wp.vec3d),
     node_vel: wp.array(dtype=wp.vec3d),
     node_contact_impulse: wp.array(dtype=wp.vec3d),
+    # the candidates near a body (rebuilt on the host before each captured chunk): active_nodes[:active_count[0]]
+    active_nodes: wp.array(dtype=wp.int32),
+    active_count: wp.array(dtype=wp.int32),
 ):
     """Apply the mean facet correction of every pushed node and clear the accumulators, over nodes."""
-    i = wp.tid()
+    slot = wp.tid()
+    if slot >= active_count[0]:
+        return
+    i = active_nodes[slot]
     n = node_push_count[i]
     if n == 0:
         return
-    inv = wp.float64(1.0) / wp.float64(n)
+    inv = wp.min(wp.float64(1.0), relaxation / wp.float64(n))
     node_pos[i] = node_pos[i] + node_push[i] * inv
     dv = node_push_dv[i] * inv
     node_vel[i] = node_vel[i] + dv
@@ -600,9 +875,15 @@ def accumulate_body_impulse(
     body_pivot: wp.array(dtype=wp.vec3d),
     body_impulse_sum: wp.array(dtype=wp.vec3d),
     body_angular_impulse_sum: wp.array(dtype=wp.vec3d),
+    # the candidates near a body (rebuilt on the host before each captured chunk): active_nodes[:active_count[0]]
+    active_nodes: wp.array(dtype=wp.int32),
+    active_count: wp.array(dtype=wp.int32),
 ):
     """Add this step's impulses the film gives every body (minus the nodes' impulses), over nodes."""
-    i = wp.tid()
+    slot = wp.tid()
+    if slot >= active_count[0]:
+        return
+    i = active_nodes[slot]
     b = node_contact_body[i]
     if b < 0:
         return

@@ -176,8 +176,10 @@ class BodySet:
             else:
                 centres.append(np.zeros(3))
                 radii.append(0.0)
-        self.center0 = wp.array(np.array(centres).reshape(-1, 3), dtype=wp.vec3d, device=d)
-        self.bound_radius = wp.array(radii, dtype=wp.float64, device=d)
+        self.center0_np = np.array(centres, dtype=np.float64).reshape(-1, 3)
+        self.bound_radius_np = np.array(radii, dtype=np.float64)
+        self.center0 = wp.array(self.center0_np, dtype=wp.vec3d, device=d)
+        self.bound_radius = wp.array(self.bound_radius_np, dtype=wp.float64, device=d)
         self.has_mesh = any(b.shape.kind in (MESH, SPHERE) for b in bodies)  # bodies the bonds' capsules are tested against
         self.sphere_radius = wp.array([float(b.shape.radius_m) for b in bodies], dtype=wp.float64, device=d)
         self.mesh = wp.array(np.array(ids, dtype=np.uint64), dtype=wp.uint64, device=d)
@@ -205,19 +207,22 @@ class BodySet:
             "node_contact_body": wp.full(model.node_count, -1, dtype=wp.int32, device=d),
             "body_impulse_sum": wp.zeros(self.count, dtype=wp.vec3d, device=d),  # since the last measure [N s]
             "body_angular_impulse_sum": wp.zeros(self.count, dtype=wp.vec3d, device=d),  # [N m s]
+            # per facet and body: the side of the facet a sphere's centre is on while apart (0: not seen yet)
+            "facet_body_side": wp.zeros((model.film.facet_count, self.count), dtype=wp.int32, device=d),
         }
 
 
 def sharp_vertices(bodies: BodySet, spacing_m: float) -> tuple:
-    """(positions, body index) of the mesh vertices whose local radius of curvature is below the spacing.
+    """(positions, outward normals, body index) of the mesh vertices whose local radius of curvature is below the spacing.
 
     The radius at a vertex is the smallest, over its edges, of edge length / angle between the
     vertex normals at the edge's ends (0 at a crease or corner). Rounder parts of a tool meet
-    the film's node spheres first and need no facet test.
+    the film's node spheres first and need no facet test. Spheres are tested exactly against
+    the facets (:func:`mulchwarp.kernels.contact.sphere_facet_contact`) and have none.
     """
-    pos, owner = [], []
+    pos, nrm, owner = [], [], []
     for k, b in enumerate(bodies.bodies):
-        if b.shape.mesh is None:
+        if b.shape.mesh is None or b.shape.kind == SPHERE:
             continue
         m = b.shape.mesh
         v = np.asarray(m.vertices, dtype=np.float64)
@@ -239,10 +244,22 @@ def sharp_vertices(bodies: BodySet, spacing_m: float) -> tuple:
             vr[ce.ravel()] = 0.0
         sel = np.flatnonzero(vr < spacing_m)
         pos.append(v[sel])
+        nrm.append(normals[sel])
         owner.append(np.full(sel.size, k, dtype=np.int32))
     if not pos:
-        return np.zeros((0, 3)), np.zeros(0, dtype=np.int32)
-    return np.concatenate(pos), np.concatenate(owner)
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=np.int32)
+    return np.concatenate(pos), np.concatenate(nrm), np.concatenate(owner)
+
+
+def facet_bonds(film) -> np.ndarray:
+    """(F, 3) int32: the bond along each facet edge (a->b, b->c, c->a), -1 where an edge has no bond."""
+    bonds = film.bond_nodes
+    key = {(int(min(i, j)), int(max(i, j))): k for k, (i, j) in enumerate(bonds.tolist())}
+    out = np.full(film.facet_nodes.shape, -1, dtype=np.int32)
+    for f, (a, b, c) in enumerate(film.facet_nodes.tolist()):
+        for m, (i, j) in enumerate(((a, b), (b, c), (c, a))):
+            out[f, m] = key.get((min(i, j), max(i, j)), -1)
+    return out
 
 
 class BodyContact:
@@ -260,6 +277,17 @@ class BodyContact:
         self.radius_m = float(model.node_radius_m)
         self.margin_m = float(film.spacing_m)  # facets may move this far between two refits of the film's BVH
         self._facets = wp.array(film.facet_nodes, dtype=wp.vec3i, device=d)
+        fb = facet_bonds(film)
+        self._facet_bonds = wp.array(fb, dtype=wp.vec3i, device=d)
+        bf = np.full((model.bond_count, 2), -1, dtype=np.int32)  # the (up to two) facets along each bond
+        for f, m in zip(*np.nonzero(fb >= 0)):
+            k = fb[f, m]
+            bf[k, 0 if bf[k, 0] < 0 else 1] = f
+        self._bond_facets = wp.array(bf, dtype=wp.vec2i, device=d)
+        # spheres smaller than the spacing (a needle) can pass between nodes: their facets are tested too
+        small = [int(b.shape.kind == SPHERE and b.shape.radius_m < film.spacing_m) for b in bs.bodies]
+        self.has_sphere = any(small)
+        self._facet_test = wp.array(small, dtype=wp.int32, device=d)
         self._points = wp.array(film.node_pos_m.astype(np.float32), dtype=wp.vec3, device=d)
         self._film_mesh = wp.Mesh(points=self._points, indices=wp.array(film.facet_nodes.ravel(), dtype=wp.int32, device=d))
         self._contacts = wp.zeros(max(bs.count, 1), dtype=wp.int32, device=d)
@@ -270,61 +298,150 @@ class BodyContact:
         # only body vertices sharper than the spacing need the facet test: a rounder surface cannot pass between nodes
         sharp = sharp_vertices(bs, float(film.spacing_m))
         self._vertex_pos0 = wp.array(sharp[0], dtype=wp.vec3d, device=d)
-        self._vertex_body = wp.array(sharp[1], dtype=wp.int32, device=d)
-        self.sharp_vertex_count = int(len(sharp[1]))
+        self._vertex_normal0 = wp.array(sharp[1], dtype=wp.vec3d, device=d)
+        self._vertex_body = wp.array(sharp[2], dtype=wp.int32, device=d)
+        self.sharp_vertex_count = int(len(sharp[2]))
         self.thin_tools = self.sharp_vertex_count > 0
         self.bond_samples = 5  # points along each bond tested against mesh bodies
+        # Jacobi passes of the facet and bond corrections (each followed by the node projection) per step, and their
+        # relaxation: a node pushed by n corrections moves by min(1, relaxation / n) of their sum (constraint
+        # averaging, Macklin et al. 2014). Facet tests (needles, sharp tools) need 2 and 2 to keep the facets out
+        # (a 1 mm needle: 122 um deep with 1 and 1, < 1e-5 um with 2 and 2); node and bond tests alone need 1 and 1.
+        facet_tests = self.thin_tools or self.has_sphere
+        self.iterations = 2 if facet_tests else 1
+        self.relaxation = 2.0 if facet_tests else 1.0
+        self._bond_nodes_np = np.asarray(film.bond_nodes)
+        self._facet_nodes_np = np.asarray(film.facet_nodes)
+        self._max_bond_m = float(model.bond_initial_length_np.max()) if model.bond_count else 0.0
+        self._all_nodes_active = any(b.shape.kind == PLANE for b in bs.bodies)
+        self._active = None  # candidate lists, made by prepare()
+        self.graph_version = 0  # changes when the candidate arrays are reallocated (captured graphs must be re-made)
 
-    def prepare(self, state) -> None:
-        """Refit the film's facet BVH to the current positions (host side; before each step or captured chunk)."""
+    def prepare(self, state, control, horizon_s: float) -> None:
+        """Host-side work before a step or a captured chunk of ``horizon_s`` [s]: refit the film's facet BVH, and
+        list the nodes, bonds and facets that can reach a body within the horizon (the contact kernels run over
+        these only). Reach: a body's bounding sphere, plus its travel and twice the fastest node's travel over
+        the horizon, plus two bond lengths (a facet's far corners). A plane reaches every node."""
+        model, bs = self.model, self.bodies
         if self.thin_tools:
-            wp.launch(kernels.contact.film_points_f32, dim=self.model.node_count, inputs=[state.node_pos], outputs=[self._points],
-                      device=self.model.device)  # fmt: skip
+            wp.launch(kernels.contact.film_points_f32, dim=model.node_count, inputs=[state.node_pos], outputs=[self._points],
+                      device=model.device)  # fmt: skip
             self._film_mesh.refit()
+        x = state.node_pos.numpy()
+        if self._all_nodes_active:
+            near = np.ones(model.node_count, dtype=bool)
+        else:
+            v = state.node_vel.numpy()
+            node_travel = 2.0 * float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v)))) * horizon_s if len(v) else 0.0
+            pivot, rot = state.body_pivot.numpy(), state.body_rotation.numpy()
+            vel, omega = control.body_velocity.numpy(), control.body_omega.numpy()
+            near = np.zeros(model.node_count, dtype=bool)
+            for k, b in enumerate(bs.bodies):
+                centre = pivot[k] + rot[k] @ (bs.center0_np[k] - bs.pivot0_np[k])
+                travel = (np.linalg.norm(vel[k]) + np.linalg.norm(omega[k]) * (bs.bound_radius_np[k] + np.linalg.norm(centre - pivot[k]))) * horizon_s
+                reach = bs.bound_radius_np[k] + self.radius_m + travel + node_travel + 2.0 * self._max_bond_m
+                near |= np.einsum("ij,ij->i", x - centre, x - centre) <= reach * reach
+        bonds = np.flatnonzero(near[self._bond_nodes_np].any(axis=1))
+        facets = np.flatnonzero(near[self._facet_nodes_np].any(axis=1))
+        near[self._bond_nodes_np[bonds].ravel()] = True  # every node a listed bond or facet may push
+        near[self._facet_nodes_np[facets].ravel()] = True
+        nodes = np.flatnonzero(near)
+        if self._active is not None and not self._all_nodes_active:
+            state.node_contact_body.fill_(-1)  # nodes leaving the list keep no stale contact
+            state.node_contact_impulse.zero_()
+        self._set_active("nodes", nodes)
+        self._set_active("bonds", bonds)
+        self._set_active("facets", facets)
+
+    def _set_active(self, what: str, idx: np.ndarray) -> None:
+        """Write a candidate list into its fixed-capacity arrays (grown by powers of two; growing re-captures graphs)."""
+        if self._active is None:
+            self._active = {}
+        arr, count = self._active.get(what, (None, None))
+        if arr is None or arr.shape[0] < len(idx):
+            cap = max(64, 1 << int(math.ceil(math.log2(max(1, len(idx))))))
+            arr = wp.zeros(cap, dtype=wp.int32, device=self.model.device)
+            count = wp.zeros(1, dtype=wp.int32, device=self.model.device)
+            self._active[what] = (arr, count)
+            self.graph_version += 1
+        padded = np.zeros(arr.shape[0], dtype=np.int32)
+        padded[: len(idx)] = idx
+        arr.assign(padded)
+        count.assign(np.array([len(idx)], dtype=np.int32))
+
+    def _launch_dim(self, what: str) -> int:
+        return self._active[what][0].shape[0]
 
     def apply(self, model, state, control, dt: float) -> None:
         bs = self.bodies
         wp.launch(kernels.contact.body_advance, dim=bs.count, inputs=[control.body_velocity, control.body_omega, wp.float64(dt)],
                   outputs=[state.body_pivot, state.body_rotation, state.body_pivot_prev, state.body_rotation_prev],
                   device=model.device)  # fmt: skip
+        self._node_pass(model, state, control, dt, 1)
+        if not (bs.has_mesh or self.thin_tools):
+            return self._accumulate(model, state)
+        # facet and bond corrections, then the nodes again: a few Jacobi iterations, since the corrections of
+        # neighbouring facets share nodes and each pass applies their mean
+        for _ in range(self.iterations):
+            if bs.has_mesh:
+                wp.launch(
+                    kernels.contact.bond_body_contact,
+                    dim=self._launch_dim("bonds"),
+                    inputs=[model.bond_nodes, model.node_dof_locked, wp.float64(self.radius_m), self.bond_samples, bs.count, bs.kind,
+                            bs.watertight_reach, bs.mesh, bs.plane_normal, bs.sphere_radius, self._facet_test, bs.pivot0, bs.center0, bs.bound_radius,
+                            wp.float64(dt), control.body_velocity, control.body_omega, state.body_pivot, state.body_rotation, state.body_pivot_prev,
+                            state.body_rotation_prev, state.bond_broken_step, self._bond_facets, self._facet_bonds, state.node_pos,
+                            state.node_vel],
+                    outputs=[self._push, self._push_dv, self._push_count, state.node_contact_body, *self._active["bonds"]],
+                    device=model.device,
+                )  # fmt: skip
+            if self.thin_tools:
+                wp.launch(
+                    kernels.contact.body_vertex_facet_contact,
+                    dim=self.sharp_vertex_count,
+                    inputs=[model.node_dof_locked, self._facets, self._facet_bonds, wp.float64(self.radius_m), wp.float64(self.margin_m),
+                            self._film_mesh.id, self._vertex_pos0, self._vertex_normal0, self._vertex_body, bs.watertight_reach, bs.pivot0,
+                            bs.friction, wp.float64(dt), control.body_velocity, control.body_omega, state.body_pivot, state.body_rotation,
+                            state.body_pivot_prev, state.body_rotation_prev, state.bond_broken_step, state.node_pos, state.node_vel],
+                    outputs=[self._push, self._push_dv, self._push_count, state.node_contact_body],
+                    device=model.device,
+                )  # fmt: skip
+            if self.has_sphere:
+                wp.launch(
+                    kernels.contact.sphere_facet_contact,
+                    dim=self._launch_dim("facets"),
+                    inputs=[model.node_dof_locked, self._facets, self._facet_bonds, wp.float64(self.radius_m), bs.count, bs.kind,
+                            bs.sphere_radius, self._facet_test, bs.pivot0, bs.center0, bs.friction, control.body_velocity, control.body_omega,
+                            state.body_pivot, state.body_rotation, state.bond_broken_step, state.node_pos, state.node_vel,
+                            state.facet_body_side],
+                    outputs=[self._push, self._push_dv, self._push_count, state.node_contact_body, *self._active["facets"]],
+                    device=model.device,
+                )  # fmt: skip
+            if bs.has_mesh:
+                wp.launch(kernels.contact.apply_facet_pushes, dim=self._launch_dim("nodes"),
+                          inputs=[model.node_mass, self._push, self._push_dv, self._push_count, wp.float64(self.relaxation)],
+                          outputs=[state.node_pos, state.node_vel, state.node_contact_impulse, *self._active["nodes"]],
+                          device=model.device)  # fmt: skip
+            self._node_pass(model, state, control, dt, 0)
+        self._accumulate(model, state)
+
+    def _node_pass(self, model, state, control, dt: float, first: int) -> None:
+        bs = self.bodies
         wp.launch(
             kernels.contact.node_body_contact,
-            dim=model.node_count,
+            dim=self._launch_dim("nodes"),
             inputs=[model.node_mass, model.node_dof_locked, wp.float64(self.radius_m), bs.count, bs.kind, bs.watertight_reach, bs.mesh, bs.plane_normal,
                     bs.sphere_radius, bs.pivot0, bs.center0, bs.bound_radius, bs.friction, wp.float64(dt), control.body_velocity, control.body_omega, state.body_pivot,
-                    state.body_rotation, state.body_pivot_prev, state.body_rotation_prev, state.node_pos, state.node_vel],
-            outputs=[state.node_contact_impulse, state.node_contact_body],
+                    state.body_rotation, state.body_pivot_prev, state.body_rotation_prev, state.node_pos, state.node_vel, first],
+            outputs=[state.node_contact_impulse, state.node_contact_body, *self._active["nodes"]],
             device=model.device,
         )  # fmt: skip
-        if bs.has_mesh:
-            wp.launch(
-                kernels.contact.bond_body_contact,
-                dim=model.bond_count,
-                inputs=[model.bond_nodes, model.node_dof_locked, wp.float64(self.radius_m), self.bond_samples, bs.count, bs.kind,
-                        bs.watertight_reach, bs.mesh, bs.plane_normal, bs.sphere_radius, bs.pivot0, bs.center0, bs.bound_radius, wp.float64(dt),
-                        control.body_velocity, control.body_omega, state.body_pivot, state.body_rotation, state.body_pivot_prev,
-                        state.body_rotation_prev, state.bond_broken_step, state.node_pos, state.node_vel],
-                outputs=[self._push, self._push_dv, self._push_count, state.node_contact_body],
-                device=model.device,
-            )  # fmt: skip
-        if self.thin_tools:
-            wp.launch(
-                kernels.contact.body_vertex_facet_contact,
-                dim=self.sharp_vertex_count,
-                inputs=[model.node_mass, model.node_dof_locked, self._facets, wp.float64(self.radius_m), wp.float64(self.margin_m),
-                        self._film_mesh.id, self._vertex_pos0, self._vertex_body, bs.pivot0, bs.friction, wp.float64(dt),
-                        control.body_velocity, control.body_omega, state.body_pivot, state.body_rotation, state.body_pivot_prev,
-                        state.body_rotation_prev, state.node_pos, state.node_vel],
-                outputs=[self._push, self._push_dv, self._push_count, state.node_contact_body],
-                device=model.device,
-            )  # fmt: skip
-        if bs.has_mesh:
-            wp.launch(kernels.contact.apply_facet_pushes, dim=model.node_count,
-                      inputs=[model.node_mass, self._push, self._push_dv, self._push_count],
-                      outputs=[state.node_pos, state.node_vel, state.node_contact_impulse], device=model.device)  # fmt: skip
-        wp.launch(kernels.contact.accumulate_body_impulse, dim=model.node_count,
+
+    def _accumulate(self, model, state) -> None:
+        wp.launch(kernels.contact.accumulate_body_impulse, dim=self._launch_dim("nodes"),
                   inputs=[state.node_contact_body, state.node_contact_impulse, state.node_pos, state.body_pivot],
-                  outputs=[state.body_impulse_sum, state.body_angular_impulse_sum], device=model.device)  # fmt: skip
+                  outputs=[state.body_impulse_sum, state.body_angular_impulse_sum, *self._active["nodes"]],
+                  device=model.device)  # fmt: skip
 
     def measure(self, model, state, dt: float) -> dict:
         """Per body: the force [N] and torque [N m] the film exerts, averaged since the last measure (the
@@ -356,6 +473,12 @@ class BodyContact:
             outputs=[self._pen],
             device=model.device,
         )  # fmt: skip
+        if self.has_sphere:
+            wp.launch(kernels.contact.sphere_facet_penetration, dim=len(model.film.facet_nodes),
+                      inputs=[self._facets, self._facet_bonds, wp.float64(self.radius_m), bs.count, bs.kind, bs.sphere_radius, self._facet_test,
+                              bs.pivot0, bs.center0, state.body_pivot, state.body_rotation, state.bond_broken_step, state.node_pos,
+                              state.facet_body_side],
+                      outputs=[self._pen], device=model.device)  # fmt: skip
         c = self._contacts.numpy()
         return {
             "force": force,

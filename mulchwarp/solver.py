@@ -169,7 +169,7 @@ class Solver:
         dt = self.check_step(control, float(dt))
         self.last_dt_s = dt
         for c in self.constraints:
-            c.prepare(state_in)
+            c.prepare(state_in, control, dt)
         self._step(state_in, state_out, control, contacts, dt)
 
     def _step(self, state_in: State, state_out: State, control: Control, contacts, dt: float) -> None:
@@ -203,17 +203,18 @@ class Solver:
         dt = self.check_step(control, float(dt))
         self.last_dt_s = dt
         full, rest = divmod(steps, self.graph_steps)
-        if full:
-            graph = self._graph(state, control, contacts, dt)
-            for _ in range(full):
-                for c in self.constraints:
-                    c.prepare(state)  # host-side work (BVH refit) once per captured chunk
-                wp.capture_launch(graph)
-        for _ in range(rest):
-            self.step(state, state, control, contacts, dt)
+        for _ in range(full):
+            for c in self.constraints:  # host-side work once per captured chunk (BVH refit, contact candidates)
+                c.prepare(state, control, self.graph_steps * dt)
+            wp.capture_launch(self._graph(state, control, contacts, dt))
+        if rest:
+            for c in self.constraints:
+                c.prepare(state, control, rest * dt)
+            for _ in range(rest):
+                self._step(state, state, control, contacts, dt)
 
     def _graph(self, state: State, control: Control, contacts, dt: float):
-        key = (id(state), id(control), id(contacts), dt)
+        key = (id(state), id(control), id(contacts), dt, tuple(c.graph_version for c in self.constraints))
         graph = self._graphs.get(key)
         if graph is None:
             if len(self._graphs) > 8:
@@ -221,8 +222,6 @@ class Solver:
             # Load (compile) the modules the step uses first; force_module_load would compile every Warp module.
             for module in self.kernel_modules:
                 wp.load_module(module, device=self.model.device)
-            for c in self.constraints:
-                c.prepare(state)
             with wp.ScopedCapture(device=self.model.device, force_module_load=False) as capture:
                 for _ in range(self.graph_steps):
                     self._step(state, state, control, contacts, dt)

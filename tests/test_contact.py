@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import mulchwarp as mw
-from mulchwarp.bodies import BodySet, Body, Motion, box, sharp_vertices, sphere
+from mulchwarp.bodies import BodySet, Body, Motion, box, mesh_shape, sharp_vertices, sphere
 from mulchwarp.protocols import puncture
 
 
@@ -59,16 +59,21 @@ def test_kinematic_body_pose_follows_its_rotation_and_velocity():
 
 
 def test_only_features_sharper_than_the_spacing_need_the_facet_test():
-    bs = BodySet([Body("probe", sphere(1.6e-3)), Body("needle", sphere(0.5e-3)), Body("block", box((2e-3, 2e-3, 2e-3)))], "cpu")
-    _, owner = sharp_vertices(bs, 1e-3)
-    counts = np.bincount(owner, minlength=3)
-    assert counts[0] == 0 and counts[1] == len(bs.bodies[1].shape.mesh.vertices) and counts[2] == 8
+    """Mesh vertices on parts rounder than the spacing need no facet test, sharper ones (a small ball, box corners) do;
+    exact spheres have none (their facet test is analytic). Normals point out of the body."""
+    ball = mesh_shape(sphere(0.5e-3).mesh)
+    bs = BodySet([Body("probe", mesh_shape(sphere(1.6e-3).mesh)), Body("needle", ball), Body("exact", sphere(0.5e-3)),
+                  Body("block", box((2e-3, 2e-3, 2e-3)))], "cpu")  # fmt: skip
+    pos, normal, owner = sharp_vertices(bs, 1e-3)
+    counts = np.bincount(owner, minlength=4)
+    assert counts[0] == 0 and counts[1] == len(ball.mesh.vertices) and counts[2] == 0 and counts[3] == 8
+    assert np.all(np.sum(pos[owner == 3] * normal[owner == 3], axis=1) > 0)
 
 
 def test_small_puncture_perforates_without_penetration_and_balances_the_ring(tmp_path):
     """A 3.2 mm probe through a 12 mm opening: perforates by breaking bonds; no node ever overlaps the true probe sphere by
     more than 10 % of the thickness (checked on every USD frame); probe force and ring reaction agree on average."""
-    cfg = puncture.PunctureConfig(opening_diameter_m=0.012, speedup=100.0, frames=150, usd_every=1, compression=True)
+    cfg = puncture.PunctureConfig(opening_diameter_m=0.012, speedup=50.0, frames=150, usd_every=1, compression=True)
     s = puncture.run(cfg, out_dir=tmp_path / "p", progress=False)
     assert s["perforated"] and s["first_break"] is not None
     assert s["max_penetration_m"] < 0.1 * cfg.thickness_m
@@ -84,8 +89,9 @@ def test_small_puncture_perforates_without_penetration_and_balances_the_ring(tmp
         assert overlap.max() <= 0.1 * cfg.thickness_m + 1e-7, k  # the probe is an exact sphere; float32 positions in the USD
 
 
-@pytest.mark.xfail(strict=True, reason="known gap: the 1 mm needle slips between nodes of the u = 1 mm lattice once the film is "
-                   "deflected ~2.8 mm (docs/puncture.md); the facet and bond-capsule tests do not yet stop it")
+@pytest.mark.xfail(strict=True, reason="known gap: on the u = 1 mm lattice the facets around the apex node under the 1 mm needle "
+                   "form an unstable pocket that snaps sideways at ~3.5-4.8 mm of travel (nodes at 20-60 m/s) and the needle "
+                   "ends below the film with no bond broken (docs/puncture.md)")
 def test_needle_perforates_by_breaking_bonds(tmp_path):
     cfg = puncture.PunctureConfig(opening_diameter_m=0.012, speedup=100.0, frames=100, probe_diameter_m=1e-3, compression=True)
     s = puncture.run(cfg, out_dir=tmp_path / "n", write_usd=False, progress=False)
@@ -106,3 +112,49 @@ def test_static_indentation_is_in_equilibrium_and_stiffens_with_depth():
     np.testing.assert_allclose(ring, force, rtol=1e-3)
     assert np.all(np.diff(force / depths) > 0)  # membrane stiffening (F ~ d^3 for a point load)
     assert np.all(force > 0)
+
+
+def _facet_distances(x, facets, centre):
+    """Distance from centre to every facet (dense sampling of barycentric points: a test-side reference)."""
+    w = np.array([(a, b, 1 - a - b) for a in np.linspace(0, 1, 41) for b in np.linspace(0, 1, 41) if a + b <= 1 + 1e-12])
+    pts = np.einsum("sk,fkd->fsd", w, x[facets])
+    return np.linalg.norm(pts - centre, axis=2).min(axis=1)
+
+
+def test_a_sphere_smaller_than_the_spacing_cannot_pass_through_a_facet():
+    """A 1 mm ball driven down onto the middle of a free 4 mm facet pair (no node under it) carries the film along;
+    node-only contact would let it through the facet. The facet never comes closer to the centre than the radius."""
+    film = mw.rectangle_film(0.004, 0.004, 4e-3)  # 4 nodes, 2 facets
+    b = mw.ModelBuilder(film, mw.FilmMaterial(), mw.ElasticBond(43.3, compression=True))
+    centre0 = np.array([0.0025, 0.0015, 0.5e-3 + 2 * b.material.node_radius_m])  # over a facet's interior
+    b.add_body("ball", sphere(0.5e-3, centre0), Motion(velocity_m_s=(0.0, 0.0, -0.05), pivot_m=tuple(centre0)), friction=0.0)
+    model = b.finalize("cpu")
+    solver, state, control = mw.Solver(model), model.state(), model.control()
+    dt = 0.5 * solver.stable_dt_s
+    steps = int(math.ceil(2e-3 / 0.05 / dt / 40))  # 2 mm of travel in 40 checks
+    for _ in range(40):
+        solver.advance(state, control, dt, steps)
+        centre = state.body_pivot.numpy()[0]
+        d = _facet_distances(state.node_pos.numpy(), model.film.facet_nodes, centre)
+        assert d.min() >= 0.5e-3 - 1e-9
+    assert centre[2] < -1e-3  # the ball went well below where the film started: the film was carried along
+    assert state.node_pos.numpy()[:, 2].max() < -0.5e-3
+
+
+def test_contact_candidate_lists_change_nothing():
+    """The contact kernels run over the nodes, bonds and facets near a body only: the same run with every node
+    listed (as with a ground plane) gives bit-identical positions and probe force."""
+    cfg = puncture.PunctureConfig(opening_diameter_m=0.008, speedup=100.0, compression=True)
+    out = []
+    for all_nodes in (False, True):
+        setup = puncture.build(cfg)
+        solver, control, state = setup.solver, setup.control, setup.model.state()
+        contact = solver.constraints[0]
+        contact._all_nodes_active = all_nodes
+        control.set_body_motion("probe", velocity_m_s=setup.spec.body_velocity_m_s["probe"])
+        solver.advance(state, control, setup.spec.dt_s, 6000)
+        m = solver.measure(state, control)
+        out.append((state.node_pos.numpy().copy(), m.body_force_N["probe"].copy(), int(contact._active["nodes"][1].numpy()[0])))
+    np.testing.assert_array_equal(out[0][0], out[1][0])
+    np.testing.assert_array_equal(out[0][1], out[1][1])
+    assert out[0][1][2] > 0 and out[0][2] < out[1][2]  # in contact, and the list was a part of the film
