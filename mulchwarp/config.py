@@ -89,6 +89,8 @@ class _FilmRunFields:
     speedup: float = param(50.0, "--speedup", 1.0, "loading speed-up factor over the standard speed (default 50)", kind="positive", group="numerics")
     mass_scale: float = param(1.0, "--mass-scale", 1.0, "node mass scaling factor (default 1)", kind="positive", group="numerics")
     damping: float = param(0.2, "--damping", 1.0, "Cundall local damping in [0, 1) (default 0.2)", kind="nonnegative", group="numerics")
+    gravity_m_s2: float = param(0.0, "--gravity", 1.0, "gravitational acceleration along -z [m/s^2] (default 0: off, as in the "
+                                "standard tests; 9.81 on Earth)", kind="nonnegative", group="film")  # fmt: skip
     dt_s: float | None = param(None, "--dt-s", 1.0, "time step [s] (default: dt-safety x stable limit)", kind="positive", group="numerics")
     dt_safety: float = param(0.9, None, 1.0, "dt = dt_safety x the stable limit when dt_s is not given", group="numerics")
     frames: int = param(1000, "--frames", None, "output rows in curve.csv up to the maximum elongation (default 1000)", kind="int", group="numerics")
@@ -123,6 +125,7 @@ class _FilmRunFields:
         require_finite_positive("speedup", self.speedup)
         require_finite_positive("mass_scale", self.mass_scale)
         require_range("damping", self.damping, 0.0, 1.0, hi_open=True)
+        require_range("gravity_m_s2", self.gravity_m_s2, 0.0, 1000.0)
         if self.dt_s is not None:
             require_finite_positive("dt_s", self.dt_s, "s")
         require_range("dt_safety", self.dt_safety, 0.0, 1.0, lo_open=True)
@@ -184,7 +187,7 @@ class _FilmRunFields:
         """The Solver for ``model`` (this config's damping) and the checked time step [s]."""
         from .solver import Solver
 
-        solver = Solver(model, damping=self.damping)
+        solver = Solver(model, damping=self.damping, gravity_m_s2=(0.0, 0.0, -self.gravity_m_s2))
         dt = self.dt_s if self.dt_s is not None else self.dt_safety * solver.stable_dt_s
         model.check_time_step(dt)
         return solver, dt

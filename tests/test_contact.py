@@ -158,3 +158,23 @@ def test_contact_candidate_lists_change_nothing():
     np.testing.assert_array_equal(out[0][0], out[1][0])
     np.testing.assert_array_equal(out[0][1], out[1][1])
     assert out[0][1][2] > 0 and out[0][2] < out[1][2]  # in contact, and the list was a part of the film
+
+
+def test_gravity_config_key_and_flag(capsys):
+    """``gravity_m_s2`` / ``--gravity``: free nodes of an undamped film fall at exactly g; a negative value is refused
+    before anything runs, naming the parameter."""
+    from mulchwarp.cli import main
+    from mulchwarp.config import FilmRunConfig
+
+    cfg = FilmRunConfig(gravity_m_s2=9.81, damping=0.0)
+    film = mw.rectangle_film(0.004, 0.004, 1e-3)
+    model = mw.ModelBuilder(film, mw.FilmMaterial(), mw.ElasticBond(43.3)).finalize("cpu")
+    solver, dt = cfg.solver_and_dt(model)
+    state, control = model.state(), model.control()
+    solver.advance(state, control, dt, 200)
+    np.testing.assert_allclose(state.node_vel.numpy()[:, 2], -9.81 * state.time_s, rtol=1e-9)
+    with pytest.raises(mw.InputError, match="gravity_m_s2"):
+        FilmRunConfig(gravity_m_s2=-1.0)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["tensile", "--gravity", "-1", "--no-usd"])
+    assert exit_info.value.code == 2 and "--gravity" in capsys.readouterr().err
