@@ -131,12 +131,26 @@ def contact_geometry(
         return wp.vec4d(n[0], n[1], n[2], r - d)
     if kind == BODY_SPHERE:  # exact: no facets
         c = pivot + rotation * (center0 - pivot0)
+        reach = r + sphere_radius
         dv = x - c
         d = wp.length(dv)
+        # a point that went deep in one step (a snap of the film) leaves through the side it came in by:
+        # the entry point of its path relative to the sphere, not the nearest surface point
+        yp = x_prev - (pivot_prev + rotation_prev * (center0 - pivot0))
+        if d < wp.float64(0.5) * reach and wp.length(yp) >= reach:
+            seg = dv - yp
+            a = wp.dot(seg, seg)
+            bq = wp.dot(yp, seg)
+            disc = bq * bq - a * (wp.dot(yp, yp) - reach * reach)
+            if a > wp.float64(0.0) and disc >= wp.float64(0.0):
+                t = (-bq - wp.sqrt(disc)) / a
+                ne = yp + seg * t
+                ne = ne / wp.length(ne)
+                return wp.vec4d(ne[0], ne[1], ne[2], reach - wp.dot(dv, ne))
         if d <= wp.float64(0.0):
-            return wp.vec4d(wp.float64(0.0), wp.float64(0.0), wp.float64(1.0), r + sphere_radius)
+            return wp.vec4d(wp.float64(0.0), wp.float64(0.0), wp.float64(1.0), reach)
         n = dv / d
-        return wp.vec4d(n[0], n[1], n[2], r + sphere_radius - d)
+        return wp.vec4d(n[0], n[1], n[2], reach - d)
     if watertight_reach > wp.float64(0.0):
         yw = to_body(x, pivot, rotation, pivot0)
         qw = wp.mesh_query_point_sign_normal(mesh, wp.vec3(wp.float32(yw[0]), wp.float32(yw[1]), wp.float32(yw[2])),
@@ -804,7 +818,7 @@ def apply_facet_pushes(
         return
     inv = wp.min(wp.float64(1.0), relaxation / wp.float64(n))
     node_pos[i] = node_pos[i] + node_push[i] * inv
-    dv = node_push_dv[i] * inv
+    dv = node_push_dv[i] * (wp.float64(1.0) / wp.float64(n))  # velocities: the plain mean (a relaxed sum would bounce)
     node_vel[i] = node_vel[i] + dv
     node_contact_impulse[i] = node_contact_impulse[i] + dv * node_mass[i]
     node_push[i] = wp.vec3d()

@@ -89,13 +89,25 @@ def test_small_puncture_perforates_without_penetration_and_balances_the_ring(tmp
         assert overlap.max() <= 0.1 * cfg.thickness_m + 1e-7, k  # the probe is an exact sphere; float32 positions in the USD
 
 
-@pytest.mark.xfail(strict=True, reason="known gap: on the u = 1 mm lattice the facets around the apex node under the 1 mm needle "
-                   "form an unstable pocket that snaps sideways at ~3.5-4.8 mm of travel (nodes at 20-60 m/s) and the needle "
-                   "ends below the film with no bond broken (docs/puncture.md)")
+@pytest.mark.xfail(strict=True, reason="known gap (docs/puncture.md): on the u = 1 mm lattice the facets around the apex node "
+                   "under the 1 mm needle form a pocket that tips over at ~3.5 mm of travel; the contact nodes then flail at "
+                   "20-60 m/s and the needle ends below the film at 4.3-4.8 mm with no bond broken")
 def test_needle_perforates_by_breaking_bonds(tmp_path):
+    """The 1 mm needle on the 1 mm lattice: the force falls only once bonds at the needle have broken (no slipping
+    between nodes, which node-only contact allows at ~2.8 mm), and no facet or node enters the needle."""
     cfg = puncture.PunctureConfig(opening_diameter_m=0.012, speedup=100.0, frames=100, probe_diameter_m=1e-3, compression=True)
     s = puncture.run(cfg, out_dir=tmp_path / "n", write_usd=False, progress=False)
     assert s["perforated"] and s["first_break"] is not None
+    from mulchwarp.runfolder import read_curve
+
+    columns, rows = read_curve(tmp_path / "n")
+    f, broken = rows[:, columns.index("force_N")], rows[:, columns.index("broken_bonds")]
+    peak = int(np.argmax(f))
+    fell = peak + int(np.argmax(f[peak:] < 0.5 * f[peak]))
+    assert fell > peak and broken[fell] >= 1  # the force fell after a bond broke
+    assert broken[: peak + 1].max() <= broken[fell]
+    assert s["first_break_radius_over_opening_radius"] * 0.5 * cfg.opening_diameter_m < 3 * cfg.spacing_m  # at the needle
+    assert s["max_penetration_m"] < 0.1 * cfg.thickness_m
 
 
 def test_static_indentation_is_in_equilibrium_and_stiffens_with_depth():
