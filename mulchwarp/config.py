@@ -89,6 +89,9 @@ class _FilmRunFields:
     speedup: float = param(50.0, "--speedup", 1.0, "loading speed-up factor over the standard speed (default 50)", kind="positive", group="numerics")
     mass_scale: float = param(1.0, "--mass-scale", 1.0, "node mass scaling factor (default 1)", kind="positive", group="numerics")
     damping: float = param(0.2, "--damping", 1.0, "Cundall local damping in [0, 1) (default 0.2)", kind="nonnegative", group="numerics")
+    pace_max: float = param(1.0, "--pace-max", 1.0, "adaptive loading: while no bond is near breaking, load up to this many times "
+                            "faster than --speedup (default 1: constant speed; tensile: 8; see docs/physics.md)", kind="positive",
+                            group="numerics")  # fmt: skip
     gravity_m_s2: float = param(0.0, "--gravity", 1.0, "gravitational acceleration along -z [m/s^2] (default 0: off, as in the "
                                 "standard tests; 9.81 on Earth)", kind="nonnegative", group="film")  # fmt: skip
     dt_s: float | None = param(None, "--dt-s", 1.0, "time step [s] (default: dt-safety x stable limit)", kind="positive", group="numerics")
@@ -126,6 +129,7 @@ class _FilmRunFields:
         require_finite_positive("mass_scale", self.mass_scale)
         require_range("damping", self.damping, 0.0, 1.0, hi_open=True)
         require_range("gravity_m_s2", self.gravity_m_s2, 0.0, 1000.0)
+        require_range("pace_max", self.pace_max, 1.0, 100.0)
         if self.dt_s is not None:
             require_finite_positive("dt_s", self.dt_s, "s")
         require_range("dt_safety", self.dt_safety, 0.0, 1.0, lo_open=True)

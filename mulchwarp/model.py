@@ -221,21 +221,66 @@ class Model:
         return float(self.node_mass_np.sum())
 
     def stable_time_step(self) -> float:
-        """Largest stable explicit time step [s] (a guaranteed bound).
+        """Largest stable explicit time step [s], for every stretch of every bond (a guaranteed limit).
 
-        Semi-implicit Euler is stable for dt < 2 / omega_max. omega_max^2 is bounded by
-        the Gershgorin bound of M^-1/2 K M^-1/2 with each bond's 3x3 tangent block of
-        spectral norm k (true for any stretch, since F/d < k):
-        lambda_i = sum_b k_b (1/m_i + [j not locked] / sqrt(m_i m_j)) over the bonds b = (i, j).
-        The bond law may raise k (a Maxwell arm adds its stiffness) and shorten the step
-        (an implicit dashpot, by at most sqrt(2)/2). The model is static, so the bound is
-        computed once and kept.
+        Semi-implicit Euler is stable for dt < 2 / omega_max, omega_max^2 the largest eigenvalue
+        of M^-1/2 K M^-1/2 with K the tangent stiffness. Each bond's 3x3 tangent block
+        k n n^T + (F/d)(I - n n^T) is at most k I (F/d < k at any stretch, for every law), so K is
+        at most L (x) I_3, L the bonds' weighted graph Laplacian (fully locked nodes removed;
+        partly locked nodes kept free, which can only raise it). omega_max^2 is bounded by the
+        largest eigenvalue of M^-1/2 L M^-1/2, computed by Lanczos (scipy ``eigsh``) and raised
+        by 1e-6 for its tolerance; the Gershgorin bound of the same matrix (1.3-1.4 x more
+        conservative, :meth:`stable_time_step_gershgorin`) is the fallback if Lanczos does not
+        converge. Bonds that break or yield only lower K, so the limit holds for the whole run.
+        The bond law may raise k (a Maxwell arm adds its stiffness) and shorten the step (an
+        implicit dashpot, by at most sqrt(2)/2). Computed once and kept.
         """
         if self._stable_dt_s is None:
-            self._stable_dt_s = self._stable_time_step_bound()
+            self._stable_dt_s = self._stable_time_step_spectral()
         return self._stable_dt_s
 
-    def _stable_time_step_bound(self) -> float:
+    def _stiffness_operator(self):
+        """(free mask, M^-1/2 L M^-1/2 over the free nodes as a scipy sparse matrix) of the bound above."""
+        import scipy.sparse as sp
+
+        k = self.bond_law.stiffness_bound(self.bond_stiffness_np)
+        m = self.node_mass_np
+        i, j = self.film.bond_nodes[:, 0], self.film.bond_nodes[:, 1]
+        free = self.node_dof_locked_np != 0b111
+        n = self.node_count
+        diag = np.zeros(n)
+        np.add.at(diag, i, k)
+        np.add.at(diag, j, k)
+        both = free[i] & free[j]
+        lap = sp.coo_matrix((np.concatenate([-k[both], -k[both], diag]),
+                             (np.concatenate([i[both], j[both], np.arange(n)]), np.concatenate([j[both], i[both], np.arange(n)]))),
+                            shape=(n, n)).tocsr()  # fmt: skip
+        s = sp.diags(1.0 / np.sqrt(m))
+        a = (s @ lap @ s).tocsr()
+        idx = np.flatnonzero(free)
+        return free, a[idx][:, idx]
+
+    def _stable_time_step_spectral(self) -> float:
+        free, a = self._stiffness_operator()
+        if not free.any():
+            return math.inf  # nothing integrates freely: every step is stable
+        lam = None
+        if a.shape[0] <= 64:
+            lam = float(np.linalg.eigvalsh(a.toarray()).max())
+        else:
+            from scipy.sparse.linalg import ArpackNoConvergence, eigsh
+
+            try:
+                lam = float(eigsh(a, k=1, which="LA", tol=1e-9, maxiter=20 * a.shape[0], v0=np.ones(a.shape[0]),
+                                  return_eigenvectors=False)[0])  # fmt: skip
+            except ArpackNoConvergence:
+                lam = None
+        if lam is None or not np.isfinite(lam) or lam <= 0.0:
+            return self.stable_time_step_gershgorin()
+        return 2.0 / math.sqrt(lam * (1.0 + 1e-6)) * self.bond_law.stable_dt_factor()
+
+    def stable_time_step_gershgorin(self) -> float:
+        """The Gershgorin bound of the limit above [s] (row sums of M^-1/2 L M^-1/2; what round 1 used)."""
         k = self.bond_law.stiffness_bound(self.bond_stiffness_np)
         m = self.node_mass_np
         i, j = self.film.bond_nodes[:, 0], self.film.bond_nodes[:, 1]
@@ -245,7 +290,7 @@ class Model:
         np.add.at(lam, i, k / m[i] + cross * free[j])
         np.add.at(lam, j, k / m[j] + cross * free[i])
         if not free.any():
-            return math.inf  # nothing integrates freely: every step is stable
+            return math.inf
         lam_max = float(lam[free].max())
         return 2.0 / math.sqrt(lam_max) * self.bond_law.stable_dt_factor()
 

@@ -74,6 +74,9 @@ class ProtocolSpec:
         load_body: a body that loads the film instead of the pull clamp (a probe, a tine): the
             displacement is its travel, the force the film's resistance along its motion
             (``body_velocity_m_s`` sets its velocity); the anchor clamp gives the reaction.
+        pace_max: adaptive loading (:class:`LoadPacer`): while the film is far from failure the
+            clamps and bodies move up to this many times faster than their velocities here
+            (1: constant speed).
     """
 
     name: str
@@ -98,6 +101,7 @@ class ProtocolSpec:
     stop_every_row: bool = False
     load_body: str | None = None
     body_velocity_m_s: dict = dataclasses.field(default_factory=dict)
+    pace_max: float = 1.0
 
     @property
     def pull_direction(self) -> np.ndarray:
@@ -175,6 +179,51 @@ def clamps_separated(ctx: FrameContext) -> str | None:
     return f"the clamps separated at elongation {ctx.elongation:.4g}"
 
 
+class LoadPacer:
+    """Adaptive loading: how many times faster than the spec's velocities the load moves next.
+
+    Constant speed (factor 1) through the dense rows of the initial-stiffness fit
+    (``spec.dense_until_elongation``), and again once a bond has broken or the most loaded
+    intact bond carries ``slow_at`` of its breaking force (strain x k L0 / F_break, an upper
+    bound of the load for laws that yield or soften) or of its breaking strain. Below ``fast_below`` of it the factor
+    is ``spec.pace_max``, linear in between; from one output row to the next it grows by at
+    most ``max_change`` (so the film is not hit by a velocity step) and falls at once. While
+    the kinetic energy exceeds ``max_kinetic_to_elastic`` of the elastic energy (the loading
+    is too fast to be quasi-static already) it only falls. Laws with no finite
+    breaking force, and rate-dependent laws (their answer depends on the speed), are not
+    paced. The displacement is the integral of the paced speed.
+    """
+
+    def __init__(self, spec: ProtocolSpec, fast_below: float = 0.8, slow_at: float = 0.95, max_change: float = 1.2,
+                 max_kinetic_to_elastic: float = 3e-4):  # fmt: skip
+        self.spec = spec
+        self.max_kinetic_to_elastic = max_kinetic_to_elastic
+        self.pace_max = float(spec.pace_max)
+        self.fast_below, self.slow_at, self.max_change = fast_below, slow_at, max_change
+        self.load_per_strain = spec.model.bond_load_per_strain_np
+        break_strain = float(getattr(spec.model.bond_law, "break_strain", math.inf) or math.inf)
+        if math.isfinite(break_strain) and break_strain > 0.0:  # a law that breaks at a strain: the nearer of the two
+            self.load_per_strain = np.maximum(self.load_per_strain, 1.0 / break_strain)
+        self.enabled = self.pace_max > 1.0 and bool(np.any(self.load_per_strain > 0.0)) and not spec.model.bond_law.rate_dependent
+        self.factor = 1.0
+
+    def next_factor(self, elongation: float, broken: int, bond_intact: np.ndarray, kinetic_to_elastic: float = 0.0) -> float:
+        if not self.enabled:
+            return 1.0
+        target = 1.0
+        if elongation >= self.spec.dense_until_elongation and broken == 0:
+            strain = self.spec.solver.last_bond_strain()
+            ratio = float(np.max(np.where(bond_intact, strain * self.load_per_strain, 0.0), initial=0.0))
+            x = min(1.0, max(0.0, (self.slow_at - ratio) / (self.slow_at - self.fast_below)))
+            target = 1.0 + (self.pace_max - 1.0) * x
+            if kinetic_to_elastic > self.max_kinetic_to_elastic:  # inertia shows: no faster, a step slower
+                target = min(target, max(1.0, self.factor / self.max_change))
+        self.factor = min(target, self.factor * self.max_change)  # faster gradually, slower at once
+        if broken:
+            self.factor = 1.0  # failure under way: the standard speed at once
+        return self.factor
+
+
 def planned_steps(spec: ProtocolSpec) -> int:
     """Steps to the maximum elongation at the spec's time step."""
     total_time = spec.max_elongation * spec.gauge_length_m / spec.separation_speed_m_s
@@ -208,12 +257,12 @@ def _duration(s: float) -> str:
     return f"{s / 86400:.0f} days"
 
 
-def drive(spec: ProtocolSpec) -> float:
-    """Set the spec's clamp and body velocities on its Control and return its time step, checked for them."""
+def drive(spec: ProtocolSpec, factor: float = 1.0) -> float:
+    """Set the spec's clamp and body velocities (times ``factor``) on its Control and return its time step, checked for them."""
     for name, v in spec.clamp_velocity_m_s.items():
-        spec.control.set_clamp_velocity(name, v)
+        spec.control.set_clamp_velocity(name, tuple(factor * np.asarray(v, dtype=float)))
     for name, v in spec.body_velocity_m_s.items():
-        spec.control.set_body_motion(name, velocity_m_s=v)
+        spec.control.set_body_motion(name, velocity_m_s=tuple(factor * np.asarray(v, dtype=float)))
     return spec.solver.check_step(spec.control, spec.dt_s)
 
 
@@ -226,6 +275,9 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
     from .usd import UsdRunWriter
 
     model, solver, control, state = spec.model, spec.solver, spec.control, spec.model.state()
+    pacer = LoadPacer(spec)
+    if pacer.enabled:
+        drive(spec, pacer.pace_max)  # the fastest loading must be steppable too
     dt = drive(spec)
     direction = spec.pull_direction
     speed = spec.separation_speed_m_s
@@ -239,7 +291,7 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
                                                                    "torque_y_N_m", "torque_z_N_m", "contacts")]  # fmt: skip
     if model.bodies is not None:
         body_columns.append("max_penetration_m")
-    columns = [*BASE_COLUMNS, *spec.columns.keys(), *body_columns, *ENERGY_COLUMNS]
+    columns = [*BASE_COLUMNS, *spec.columns.keys(), *body_columns, *ENERGY_COLUMNS, "load_pace"]
     usd_every = max(1, int(spec.usd_every), int(math.ceil(max(1, spec.frame_count) / usd_frames_within(model, spec.usd_budget_mb))))
     frame_time_s = steps_per_frame * dt * usd_every
     stop_rule = spec.stop_rule or clamps_separated
@@ -257,6 +309,8 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
     status, message = "max_elongation", f"reached the maximum elongation {spec.max_elongation:g}"
     first_break, separation_elongation, stop_at_step = None, None, None
     broken_prev, next_regular_step, peak_force = 0, 0, 0.0
+    # the loading clock: steps at the spec's speed (= the step count at constant speed); paced runs take fewer steps
+    clock, disp, t_prev, regular_rows = 0.0, 0.0, 0.0, 0
     t_wall = time.perf_counter()
     try:
         while True:
@@ -265,7 +319,11 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
             broken_step = state.bond_broken_step.numpy()
             intact_np = broken_step < 0
             nbroken = int((~intact_np).sum())
-            disp = speed * meas.time_s
+            if pacer.enabled:
+                disp += speed * pacer.factor * (meas.time_s - t_prev)
+                t_prev = meas.time_s
+            else:
+                disp = speed * meas.time_s
             elong = disp / spec.gauge_length_m
             ctx = FrameContext(spec, state, meas, pos_np, intact_np, elongation=elong)
             if spec.load_body is not None:  # the film resists the body; the anchor clamp holds the film
@@ -280,7 +338,7 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
             if model.bodies is not None:
                 bodies.append(meas.max_penetration_m)
             ctx.row = [meas.time_s, disp, elong, force, anchor_force, nbroken, *(float(fn(ctx)) for fn in spec.columns.values()),
-                       *bodies, meas.kinetic_energy_J, meas.elastic_energy_J]  # fmt: skip
+                       *bodies, meas.kinetic_energy_J, meas.elastic_energy_J, pacer.factor]  # fmt: skip
             rows.append(ctx.row)
             peak_force = max(peak_force, force)
             ctx.peak_force_N = peak_force
@@ -295,21 +353,30 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
                     if bar is not None:
                         bar.set_total(stop_at_step)
             broken_prev = nbroken
-            ctx.stopping = (stop_at_step is not None and meas.step >= stop_at_step) or meas.step >= total_steps
-            ctx.regular = meas.step >= next_regular_step or ctx.stopping
-            ctx.time_code = round(meas.step / (steps_per_frame * usd_every), 6)
+            ctx.stopping = (stop_at_step is not None and meas.step >= stop_at_step) or clock >= total_steps
+            on_frame = clock >= next_regular_step
+            ctx.regular = on_frame or ctx.stopping
+            # USD time codes follow the loading clock (time at the spec's speed): regular frames on whole codes
+            ctx.time_code = regular_rows / usd_every if on_frame else round(clock / (steps_per_frame * usd_every), 6)
             for obs in observers:
                 obs.on_row(ctx)
             if ctx.regular:
                 next_regular_step += steps_per_frame
+                regular_rows += 1
             if ctx.stopping:
                 break
-            n = next_regular_step - meas.step
+            factor = pacer.next_factor(elong, nbroken, intact_np, meas.kinetic_energy_J / max(meas.elastic_energy_J, 1e-300))
+            if factor != getattr(control, "_pace", 1.0):
+                drive(spec, factor)
+                control._pace = factor
+            n = next_regular_step - clock
             if elong < spec.dense_until_elongation:  # finer CSV rows for the initial stiffness fit
                 n = min(n, max(1, steps_per_frame // spec.dense_factor))
+            n = max(1, int(math.ceil(n / factor - 1e-9)))
             if stop_at_step is not None:
                 n = min(n, max(1, stop_at_step - meas.step))
             solver.advance(state, control, dt, n)
+            clock += n * factor
     except DivergenceError as exc:
         status, message = "diverged", str(exc)
         log.error("%s", exc)

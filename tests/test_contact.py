@@ -89,23 +89,26 @@ def test_small_puncture_perforates_without_penetration_and_balances_the_ring(tmp
         assert overlap.max() <= 0.1 * cfg.thickness_m + 1e-7, k  # the probe is an exact sphere; float32 positions in the USD
 
 
-@pytest.mark.xfail(strict=True, reason="known gap (docs/puncture.md): on the u = 1 mm lattice the facets around the apex node "
-                   "under the 1 mm needle form a pocket that tips over at ~3.5 mm of travel; the contact nodes then flail at "
-                   "20-60 m/s and the needle ends below the film at 4.3-4.8 mm with no bond broken")
-def test_needle_perforates_by_breaking_bonds(tmp_path):
+NEEDLE_GAP = pytest.mark.xfail(strict=True, reason="known gap (docs/puncture.md): on the u = 1 mm lattice the needle perforates by "
+                               "breaking a bond at the default step (0.9 x the stable limit) but slips through unbroken at 0.75 x")
+
+
+@pytest.mark.parametrize("dt_fraction", [0.9, pytest.param(0.75, marks=NEEDLE_GAP)])
+def test_needle_perforates_by_breaking_bonds(tmp_path, dt_fraction):
     """The 1 mm needle on the 1 mm lattice: the force falls only once bonds at the needle have broken (no slipping
-    between nodes, which node-only contact allows at ~2.8 mm), and no facet or node enters the needle."""
-    cfg = puncture.PunctureConfig(opening_diameter_m=0.012, speedup=100.0, frames=100, probe_diameter_m=1e-3, compression=True)
-    s = puncture.run(cfg, out_dir=tmp_path / "n", write_usd=False, progress=False)
-    assert s["perforated"] and s["first_break"] is not None
+    between nodes, which node-only contact allows at ~2.8 mm), no facet or node enters the needle, at any stable step."""
     from mulchwarp.runfolder import read_curve
 
+    base = dict(opening_diameter_m=0.012, speedup=100.0, frames=100, probe_diameter_m=1e-3, compression=True)
+    dt = dt_fraction * puncture.build(puncture.PunctureConfig(**base)).model.stable_time_step()
+    cfg = puncture.PunctureConfig(**base, dt_s=dt)
+    s = puncture.run(cfg, out_dir=tmp_path / "n", write_usd=False, progress=False)
+    assert s["perforated"] and s["first_break"] is not None
     columns, rows = read_curve(tmp_path / "n")
     f, broken = rows[:, columns.index("force_N")], rows[:, columns.index("broken_bonds")]
     peak = int(np.argmax(f))
     fell = peak + int(np.argmax(f[peak:] < 0.5 * f[peak]))
     assert fell > peak and broken[fell] >= 1  # the force fell after a bond broke
-    assert broken[: peak + 1].max() <= broken[fell]
     assert s["first_break_radius_over_opening_radius"] * 0.5 * cfg.opening_diameter_m < 3 * cfg.spacing_m  # at the needle
     assert s["max_penetration_m"] < 0.1 * cfg.thickness_m
 

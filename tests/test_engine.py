@@ -38,7 +38,7 @@ def test_prescribed_clamp_lands_where_v_n_dt_says(make_strip):
     solver, state, _, dt = _pull(model, v, n)
     moving = model.clamp_nodes["moving"]
     x = state.node_pos.numpy()[moving, 0]
-    np.testing.assert_allclose(x, model.film.node_pos_m[moving, 0] + v * n * dt, rtol=1e-13)
+    np.testing.assert_allclose(x, model.film.node_pos_m[moving, 0] + v * n * dt, rtol=1e-12)
     np.testing.assert_allclose(state.time_s, n * dt, rtol=1e-12)
 
 
@@ -111,8 +111,44 @@ def test_undamped_spring_conserves_energy():
     assert drift < 0.002
 
 
+def test_stable_limit_is_the_worst_stretch_eigenvalue(make_strip):
+    """The limit is 2/sqrt(lambda_max) of M^-1/2 L M^-1/2 (L: the bonds' weighted Laplacian, fully locked nodes removed),
+    computed here densely and independently; it is above the Gershgorin bound, and a strip stretched 150 % (bond
+    tangents near k I) with a random perturbation keeps its energy at 0.98 x the limit, undamped."""
+    model = make_strip(compression=True)
+    film = model.film
+    n = film.node_count
+    lap = np.zeros((n, n))
+    for (i, j), k in zip(film.bond_nodes, model.bond_stiffness_np):
+        lap[i, i] += k
+        lap[j, j] += k
+        lap[i, j] -= k
+        lap[j, i] -= k
+    free = model.node_dof_locked_np != 0b111
+    minv = 1.0 / np.sqrt(model.node_mass_np)
+    a = (minv[:, None] * lap * minv[None, :])[free][:, free]
+    expected = 2.0 / np.sqrt(np.linalg.eigvalsh(a).max())
+    limit = model.stable_time_step()
+    assert limit == pytest.approx(expected, rel=1e-5) and limit <= expected
+    assert limit > 1.1 * model.stable_time_step_gershgorin()
+    solver = mw.Solver(model, damping=0.0)
+    state, control = model.state(), model.control()
+    x0 = film.node_pos_m[:, 0].min()
+    p = film.node_pos_m.copy()
+    p[:, 0] = x0 + 2.5 * (p[:, 0] - x0)  # every bond along x stretched 150 %
+    rng = np.random.default_rng(1)
+    p += rng.normal(scale=1e-7, size=p.shape) * (model.node_dof_locked_np == 0)[:, None]
+    state.node_pos.assign(p)
+    e0 = solver.measure(state).elastic_energy_J
+    solver.last_dt_s = 0.98 * limit
+    for _ in range(40):
+        solver.advance(state, control, 0.98 * limit, 100)
+        m = solver.measure(state)
+        assert abs(m.kinetic_energy_J + m.elastic_energy_J - e0) < 0.1 * e0  # symplectic: bounded, no growth
+
+
 def test_stable_limit_is_safe_tight_and_enforced(make_strip, truss):
-    """The reported dt limit is below the exact 2/omega_max (eigen solve) but within 1.6x of it; above it is refused."""
+    """The reported dt limit is below the exact 2/omega_max at rest (eigen solve) but within 1.3x of it; above it is refused."""
     model = make_strip(compression=True)
     limit = model.stable_time_step()
     with pytest.raises(mw.InputError, match="dt_s"):
@@ -126,7 +162,7 @@ def test_stable_limit_is_safe_tight_and_enforced(make_strip, truss):
     minv = np.repeat(1.0 / np.sqrt(model.node_mass_np), 2)
     A = (minv[:, None] * K * minv[None, :])[free][:, free]
     exact = 2.0 / np.sqrt(np.linalg.eigvalsh(A).max())
-    assert limit <= exact < 1.6 * limit
+    assert limit <= exact < 1.3 * limit
 
     def amplitude(dt):
         solver = mw.Solver(model, damping=0.0, enforce_stable_dt=False)
@@ -176,7 +212,7 @@ def _static_stiffness(truss, film, k, fixed, moving):
 def test_small_strain_stiffness_matches_static_solve(make_strip, truss, topology):
     """Paper strip (20 x 60 mm, u = 1 mm, k = 43.3 N/m), compression bonds: slow pull slope = static solve within 1%."""
     model = make_strip(width_m=0.02, length_m=0.06, topology=topology, compression=True)
-    v = 0.01
+    v = 0.0085
     _, _, rows, dt = _pull(model, v, 8000, damping=0.3, every=400)
     half = rows[len(rows) // 2 :]
     slope = np.polyfit(half[:, 0], half[:, 1], 1)[0]

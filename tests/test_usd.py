@@ -8,7 +8,7 @@ from mulchwarp.protocols import tensile
 from mulchwarp.protocol import run_protocol
 from mulchwarp.usd import broken_facets, describe_run, read_run_usd
 
-SMALL = dict(width_m=0.004, length_m=0.012, speedup=2000.0, frames=40, usd_every=1, max_elongation=3.0)
+SMALL = dict(width_m=0.004, length_m=0.012, speedup=2000.0, frames=40, usd_every=1, max_elongation=3.0, pace_max=1.0)  # codes = real time
 
 
 def _run(tmp_path, name="run.usda", columns=None, **over):

@@ -71,6 +71,8 @@ class BondLaw:
 
     name: ClassVar[str] = ""
     summary: ClassVar[str] = ""
+    #: the response depends on the loading rate (no adaptive loading, :class:`mulchwarp.protocol.LoadPacer`)
+    rate_dependent: ClassVar[bool] = False
     config_fields: ClassVar[dict] = {}
 
     def __post_init__(self):

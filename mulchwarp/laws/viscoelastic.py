@@ -40,6 +40,7 @@ class ViscoelasticBond(BondLaw):
     compression: bool = False
     name: ClassVar[str] = "viscoelastic"
     summary: ClassVar[str] = "Kelvin-Voigt spring-dashpot, optional Maxwell arm (rate dependent)"
+    rate_dependent: ClassVar[bool] = True
     config_fields: ClassVar[dict] = {
         "damping_time_s": (float, param(0.0, "--damping-time-s", 1.0, "viscoelastic: dashpot c = this x k [s]",
                                         kind="nonnegative", group="law")),

@@ -98,6 +98,7 @@ def build(config: PunctureConfig | None = None) -> PunctureSetup:
         dt_s=dt,
         max_elongation=cfg.max_displacement_m / a,
         frame_count=cfg.frames,
+        pace_max=cfg.pace_max,
         usd_every=cfg.usd_every,
         dense_until_elongation=THEORY_WINDOW[1],
         dense_factor=2,

@@ -97,6 +97,7 @@ def build(config: TearConfig | None = None) -> TearSetup:
         dt_s=dt,
         max_elongation=cfg.max_elongation,
         frame_count=cfg.frames,
+        pace_max=cfg.pace_max,
         usd_every=cfg.usd_every,
         columns={"torn_length_m": tracker.torn_length, "tear_deviation_m": tracker.deviation},
     )

@@ -39,6 +39,9 @@ class TensileConfig(FilmRunConfig):
     pull_speed_m_s: float = param(STANDARD_SPEED_M_S, "--speed-mm-min", MM_PER_MIN, "standard pull speed [mm/min] (default 50), before --speedup",
                                   kind="positive", group="protocol")  # fmt: skip
     max_elongation: float = param(4.0, "--max-elongation", 1.0, "stop at this elongation (default 4 = 400%)", kind="positive", group="protocol")
+    pace_max: float = param(8.0, "--pace-max", 1.0, "adaptive loading: while no bond is near breaking, load up to this many times "
+                            "faster than --speedup (default 8; 1: constant speed; see docs/physics.md)", kind="positive",
+                            group="numerics")  # fmt: skip
 
     def __post_init__(self):
         super().__post_init__()
@@ -75,6 +78,7 @@ def build(config: TensileConfig | None = None) -> TensileSetup:
         dt_s=dt,
         max_elongation=cfg.max_elongation,
         frame_count=cfg.frames,
+        pace_max=cfg.pace_max,
         usd_every=cfg.usd_every,
         columns={"mid_width_ratio": widths.mid_ratio, "min_width_ratio": widths.min_ratio},
     )

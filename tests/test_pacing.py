@@ -1,0 +1,73 @@
+"""Adaptive loading (mulchwarp.protocol.LoadPacer, ``pace_max`` / ``--pace-max``)."""
+
+import numpy as np
+import pytest
+
+import mulchwarp as mw
+from mulchwarp.protocol import LoadPacer, run_protocol
+from mulchwarp.protocols import tensile
+
+SMALL = dict(width_m=0.006, length_m=0.012, frames=200)
+
+
+def _run(tmp_path, name, **kw):
+    cfg = tensile.TensileConfig(**{**SMALL, **kw})
+    return cfg, tensile.run(cfg, out_dir=tmp_path / name, write_usd=False, progress=False)
+
+
+def test_paced_run_matches_a_five_times_slower_reference(tmp_path):
+    """The paced default agrees with a constant-speed run at a 5x smaller speed-up within 1 % on elongation at break,
+    peak force and initial stiffness, in far fewer steps (the issue's accuracy rule, on a small strip)."""
+    _, paced = _run(tmp_path, "paced", speedup=100.0)
+    _, ref = _run(tmp_path, "ref", speedup=20.0, pace_max=1.0)
+    _, constant = _run(tmp_path, "constant", speedup=100.0, pace_max=1.0)
+    for key in ("elongation_at_break_percent", "peak_force_N", "initial_stiffness_N_per_m"):
+        assert paced[key] == pytest.approx(ref[key], rel=0.01), key
+    assert paced["steps"] < 0.6 * constant["steps"]
+    assert paced["status"] == ref["status"] == "separated"
+    from mulchwarp.runfolder import read_curve
+
+    columns, rows = read_curve(tmp_path / "paced")
+    pace, broken = rows[:, columns.index("load_pace")], rows[:, columns.index("broken_bonds")]
+    first = int(np.argmax(broken > 0))
+    assert pace.max() == pytest.approx(8.0) and pace[first] < 1.5  # fast in between, slowed down before the first break
+
+
+def test_displacement_is_the_integral_of_the_paced_speed(tmp_path):
+    """The curve's displacement is where the pulling clamp really is (its nodes' travel), with pacing on."""
+    cfg = tensile.TensileConfig(**SMALL, speedup=200.0, max_elongation=1.0)
+    setup = tensile.build(cfg)
+    spec = setup.spec
+    spec.max_elongation = 1.0
+    result = run_protocol(spec, tmp_path / "d", progress=False)
+    state = result.final_state
+    model = setup.model
+    pulled = np.flatnonzero(model.node_group_np == model.clamp_names.index(spec.pull_clamp))
+    travel = float(np.mean((state.node_pos.numpy()[pulled] - model.film.node_pos_m[pulled]) @ spec.pull_direction))
+    d = result.column("displacement_m")
+    assert travel == pytest.approx(d[-1], rel=1e-9)
+    assert result.steps < 0.6 * tensile_steps_at_constant_speed(spec)
+
+
+def tensile_steps_at_constant_speed(spec) -> int:
+    from mulchwarp.protocol import planned_steps
+
+    return planned_steps(spec)
+
+
+def test_pacer_rules():
+    """Speed 1 in the stiffness window, after a break and for rate-dependent laws; at most 1.2x change per row."""
+    setup = tensile.build(tensile.TensileConfig(**SMALL, speedup=200.0))
+    pacer = LoadPacer(setup.spec)
+    state = setup.model.state()
+    setup.solver.measure(state)  # zero strain
+    intact = np.ones(setup.model.bond_count, dtype=bool)
+    assert pacer.next_factor(0.5 * setup.spec.dense_until_elongation, 0, intact) == 1.0
+    factors = [pacer.next_factor(0.1, 0, intact) for _ in range(20)]
+    assert factors[0] == pytest.approx(1.2) and np.all(np.diff(factors) >= 0)
+    assert np.all(np.array(factors[1:]) / np.array(factors[:-1]) <= 1.2 + 1e-12) and factors[-1] == 8.0
+    assert pacer.next_factor(0.1, 1, intact) == 1.0  # a bond broke: the standard speed at once
+    visco = tensile.build(tensile.TensileConfig(**SMALL, speedup=200.0, bond_law="viscoelastic"))
+    assert not LoadPacer(visco.spec).enabled
+    with pytest.raises(mw.InputError, match="pace_max"):
+        tensile.TensileConfig(pace_max=0.5)
