@@ -254,6 +254,19 @@ def test_benchmark_runs(tmp_path):
     assert "steps/s" in r.stdout and "\ncpu " in r.stdout
 
 
+def test_benchmark_protocol_mode_times_a_whole_run(tmp_path):
+    """``--protocol`` runs the command as a user would and reports its steps from the run's own summary."""
+    small = "--width-mm 4 --length-mm 12 --speedup 2000 --frames 20 --no-usd"
+    r = _run([str(ROOT / "tools" / "bench.py"), "--protocol", "tensile", "--protocol-args", small], tmp_path)
+    assert r.returncode == 0, r.stderr
+    row = [ln for ln in r.stdout.splitlines() if ln.startswith("tensile ")]
+    assert len(row) == 1
+    steps = int(row[0].split()[-4])
+    assert steps > 100 and row[0].rstrip().endswith("cpu")
+    bad = _run([str(ROOT / "tools" / "bench.py"), "--protocol", "nope"], tmp_path)
+    assert bad.returncode == 2 and "unknown" in bad.stderr
+
+
 LAW_FLAGS = {
     "elastic": [],
     "elastoplastic": ["--bond-law", "elastoplastic", "--yield-strain", "0.2", "--hardening-ratio", "0.1", "--break-strain", "1.5"],

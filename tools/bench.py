@@ -4,6 +4,8 @@
     python tools/bench.py --devices cpu --sizes 2481 --seconds 5
     python tools/bench.py --bond-law elastoplastic
     python tools/bench.py --sizes 2481 --contact   # + the puncture film with and without the probe in contact
+    python tools/bench.py --protocol tensile       # whole default runs: wall time to answer (see below)
+    python tools/bench.py --protocol tensile tear --protocol-args "--pace-max 1" --repeat 3
 
 Each case is the paper's symmetric strip (u = 1 mm, k = 43.3 N/m, tension-only
 bonds), 20 mm wide and as long as needed for the node count, clamped like the
@@ -11,13 +13,24 @@ tensile test and pulled at 1 m/s with Cundall damping 0.2, stepped through
 Solver.advance (captured graphs of 50 steps). The strip is pre-stretched by 1%
 so the bond kernel does its full work (an unloaded tension-only bond returns
 early). Timing covers advance() plus a final synchronize.
+
+``--protocol NAME ...`` times whole default runs as a user starts them (``mulchwarp NAME
+--out <tmp> --quiet`` in a fresh process, USD written, kernels already in Warp's cache):
+wall time to answer, steps, stepping time and steps/s from the run's summary.json, min and
+median over ``--repeat`` runs. ``--protocol-args`` adds flags to every run.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
+import shlex
+import statistics
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
@@ -117,6 +130,26 @@ def bench_puncture(device: str, seconds: float, probe: bool, probe_diameter_m: f
             "node_steps_per_s": steps * model.node_count / wall}  # fmt: skip
 
 
+def bench_protocol(name: str, extra: list, repeat: int) -> dict:
+    """Wall time to answer of ``mulchwarp NAME`` (a fresh process each time) and the run's own step counts."""
+    walls, summaries = [], []
+    for _ in range(max(1, repeat)):
+        with tempfile.TemporaryDirectory(prefix=f"bench-{name}-") as tmp:
+            cmd = [sys.executable, "-c", "import sys; from mulchwarp.cli import main; sys.exit(main())", name, "--out", os.path.join(tmp, "run"),
+                   "--quiet", *extra]  # fmt: skip
+            t0 = time.perf_counter()
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+            walls.append(time.perf_counter() - t0)
+            if proc.returncode != 0:
+                raise SystemExit(f"{' '.join(map(shlex.quote, cmd[3:]))} failed (exit {proc.returncode}):\n{proc.stderr[-2000:]}")
+            with open(os.path.join(tmp, "run", "summary.json")) as fh:
+                summaries.append(json.load(fh))
+    s = summaries[int(np.argmin(walls))]
+    return {"protocol": name, "args": " ".join(extra), "wall_min_s": min(walls), "wall_median_s": statistics.median(walls),
+            "steps": int(s["steps"]), "stepping_s": float(s["wall_time_s"]), "steps_per_s": float(s["steps_per_second"]),
+            "nodes": int(s.get("nodes", 0)), "device": s.get("device", "")}  # fmt: skip
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[2481, 40000, 250000], help="target node counts")
@@ -124,7 +157,25 @@ def main(argv=None) -> int:
     parser.add_argument("--seconds", type=float, default=5.0, help="timed seconds per case")
     parser.add_argument("--bond-law", choices=sorted(LAWS), default="elastic", help="bond law (default: the paper's elastic law)")
     parser.add_argument("--contact", action="store_true", help="also time the puncture film with and without the probe in contact")
+    parser.add_argument("--protocol", nargs="+", default=None, metavar="NAME",
+                        help="time whole default runs of these protocols instead of the step benchmark (wall time to answer)")
+    parser.add_argument("--protocol-args", default="", help="extra flags for every --protocol run, e.g. \"--pace-max 1\"")
+    parser.add_argument("--repeat", type=int, default=1, help="--protocol runs per protocol (min and median reported)")
     args = parser.parse_args(argv)
+    if args.protocol:
+        from mulchwarp.protocols import PROTOCOLS
+
+        unknown = [p for p in args.protocol if p not in PROTOCOLS]
+        if unknown:
+            parser.error(f"--protocol: unknown {unknown}; choose from {sorted(PROTOCOLS)}")
+        print(f"machine: {platform.machine()} {platform.processor()} ({os.cpu_count()} cores), {platform.system()} {platform.release()}")
+        print(f"python {platform.python_version()}, mulchwarp {mw.__version__}")
+        print(f"{'protocol':10} {'args':18} {'wall min':>9} {'median':>8} {'steps':>9} {'stepping':>9} {'steps/s':>9}  device")
+        for name in args.protocol:
+            r = bench_protocol(name, shlex.split(args.protocol_args), args.repeat)
+            print(f"{r['protocol']:10} {r['args'][:18]:18} {r['wall_min_s']:8.1f}s {r['wall_median_s']:7.1f}s {r['steps']:9d} "
+                  f"{r['stepping_s']:8.1f}s {r['steps_per_s']:9.0f}  {r['device']}", flush=True)  # fmt: skip
+        return 0
     wp.config.log_level = wp.LOG_ERROR
     wp.init()
     devices = args.devices or (["cpu"] + (["cuda:0"] if wp.is_cuda_available() else []))
