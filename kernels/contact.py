@@ -904,3 +904,143 @@ def accumulate_body_impulse(
     j = -node_contact_impulse[i]
     wp.atomic_add(body_impulse_sum, b, j)
     wp.atomic_add(body_angular_impulse_sum, b, wp.cross(node_pos[i] - body_pivot[b], j))
+
+
+@wp.kernel
+def film_self_contact(
+    # model
+    node_dof_locked: wp.array(dtype=wp.int32),
+    node_rest_pos: wp.array(dtype=wp.vec3d),
+    facet_nodes: wp.array(dtype=wp.vec3i),
+    facet_bonds: wp.array(dtype=wp.vec3i),
+    thickness: wp.float64,
+    exclude_rest_distance: wp.float64,
+    margin: wp.float64,
+    film_mesh: wp.uint64,
+    dt: wp.float64,
+    # state
+    bond_broken_step: wp.array(dtype=wp.int64),
+    node_pos: wp.array(dtype=wp.vec3d),
+    node_vel: wp.array(dtype=wp.vec3d),
+    # out (accumulated; applied as their mean by apply_facet_pushes)
+    node_push: wp.array(dtype=wp.vec3d),
+    node_push_dv: wp.array(dtype=wp.vec3d),
+    node_push_count: wp.array(dtype=wp.int32),
+):
+    """Keep every node at least the film thickness D from every intact facet it is not part of, over nodes.
+
+    Facets near the node in the flat reference (rest distance below ``exclude_rest_distance``:
+    its own ring, which it always touches) are skipped. Sides: the node belongs to the side of
+    the facet it was on one step earlier (positions less velocity x dt), so a layer that
+    crossed another in one fast step is put back. The correction is split half to the node,
+    half to the facet (least-squares over its corners), with an inelastic normal velocity.
+    """
+    i = wp.tid()
+    x = node_pos[i]
+    vi = node_vel[i]
+    xp = x - vi * dt
+    reach = thickness + margin
+    lo = wp.vec3(wp.float32(x[0] - reach), wp.float32(x[1] - reach), wp.float32(x[2] - reach))
+    hi = wp.vec3(wp.float32(x[0] + reach), wp.float32(x[1] + reach), wp.float32(x[2] + reach))
+    query = wp.mesh_query_aabb(film_mesh, lo, hi)
+    f = wp.int32(0)
+    zero = wp.float64(0.0)
+    half = wp.float64(0.5)
+    while wp.mesh_query_next(query, f):
+        tri = facet_nodes[f]
+        if tri[0] == i or tri[1] == i or tri[2] == i:
+            continue
+        rc = (node_rest_pos[tri[0]] + node_rest_pos[tri[1]] + node_rest_pos[tri[2]]) / wp.float64(3.0)
+        if wp.length(node_rest_pos[i] - rc) < exclude_rest_distance:
+            continue
+        if not facet_intact(facet_bonds, bond_broken_step, f):
+            continue
+        pa = node_pos[tri[0]]
+        pb = node_pos[tri[1]]
+        pc = node_pos[tri[2]]
+        w = closest_on_triangle(x, pa, pb, pc)
+        c = pa * w[0] + pb * w[1] + pc * w[2]
+        vf = node_vel[tri[0]] * w[0] + node_vel[tri[1]] * w[1] + node_vel[tri[2]] * w[2]
+        nf = wp.cross(pb - pa, pc - pa)
+        nl = wp.length(nf)
+        if nl <= zero:
+            continue
+        nf = nf / nl
+        # the side one step ago (the facet's point moved back by its velocity too)
+        side = wp.dot(xp - (c - vf * dt), nf)
+        s_now = wp.dot(x - c, nf)
+        d = x - c
+        dist = wp.length(d)
+        n = nf
+        pen = zero
+        interior = w[0] > zero and w[1] > zero and w[2] > zero
+        if interior and side * s_now < zero:  # crossed the facet in the last step: back to its side
+            if side < zero:
+                n = -nf
+            pen = thickness + wp.abs(s_now)
+        elif dist < thickness and dist > zero:
+            n = d / dist
+            pen = thickness - dist
+        if pen <= zero:
+            continue
+        # half the correction to the node, half to the facet point (a locked side takes none: the other takes all)
+        w2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+        facet_free = node_dof_locked[tri[0]] == 0 or node_dof_locked[tri[1]] == 0 or node_dof_locked[tri[2]] == 0
+        share = half
+        if not facet_free:
+            share = wp.float64(1.0)
+        elif node_dof_locked[i] != 0:
+            share = zero
+        dvn = wp.dot(vi - vf, n)
+        if node_dof_locked[i] == 0:
+            wp.atomic_add(node_push, i, n * (share * pen))
+            if dvn < zero:
+                wp.atomic_add(node_push_dv, i, n * (-share * dvn))
+            wp.atomic_add(node_push_count, i, 1)
+        for m in range(3):
+            node = tri[m]
+            if node_dof_locked[node] != 0:
+                continue
+            wp.atomic_add(node_push, node, n * (-(wp.float64(1.0) - share) * pen * w[m] / w2))
+            if dvn < zero:
+                wp.atomic_add(node_push_dv, node, n * ((wp.float64(1.0) - share) * dvn * w[m] / w2))
+            wp.atomic_add(node_push_count, node, 1)
+
+
+@wp.kernel
+def film_self_penetration(
+    node_rest_pos: wp.array(dtype=wp.vec3d),
+    facet_nodes: wp.array(dtype=wp.vec3i),
+    facet_bonds: wp.array(dtype=wp.vec3i),
+    thickness: wp.float64,
+    exclude_rest_distance: wp.float64,
+    margin: wp.float64,
+    film_mesh: wp.uint64,
+    bond_broken_step: wp.array(dtype=wp.int64),
+    node_pos: wp.array(dtype=wp.vec3d),
+    max_overlap_m: wp.array(dtype=wp.float64),
+):
+    """Largest overlap (thickness - distance) of a node with an intact facet it is not near in the reference, over nodes."""
+    i = wp.tid()
+    x = node_pos[i]
+    reach = thickness + margin
+    lo = wp.vec3(wp.float32(x[0] - reach), wp.float32(x[1] - reach), wp.float32(x[2] - reach))
+    hi = wp.vec3(wp.float32(x[0] + reach), wp.float32(x[1] + reach), wp.float32(x[2] + reach))
+    query = wp.mesh_query_aabb(film_mesh, lo, hi)
+    f = wp.int32(0)
+    while wp.mesh_query_next(query, f):
+        tri = facet_nodes[f]
+        if tri[0] == i or tri[1] == i or tri[2] == i:
+            continue
+        rc = (node_rest_pos[tri[0]] + node_rest_pos[tri[1]] + node_rest_pos[tri[2]]) / wp.float64(3.0)
+        if wp.length(node_rest_pos[i] - rc) < exclude_rest_distance:
+            continue
+        if not facet_intact(facet_bonds, bond_broken_step, f):
+            continue
+        pa = node_pos[tri[0]]
+        pb = node_pos[tri[1]]
+        pc = node_pos[tri[2]]
+        w = closest_on_triangle(x, pa, pb, pc)
+        dist = wp.length(x - (pa * w[0] + pb * w[1] + pc * w[2]))
+        if dist < thickness:
+            wp.atomic_max(max_overlap_m, 0, thickness - dist)

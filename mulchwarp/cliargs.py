@@ -90,8 +90,12 @@ def add_film_arguments(parser: argparse.ArgumentParser, config_cls) -> None:
     comp.add_argument("--tension-only", action="store_true", default=None, help="bonds carry tension only (the paper's law)")
     groups = {key: parser.add_argument_group(title) for key, title in _GROUPS}
     for f in flag_fields(config_cls):
-        parse = _parser_of(f)
         flag = f.metadata[FLAG]
+        if f.metadata.get(KIND) == "bool":  # a switch: on when given
+            groups[f.metadata.get(GROUP, "film")].add_argument(flag, dest=f.name, action="store_true", default=None,
+                                                               help=f.metadata.get(HELP, "").replace("%", "%%"))  # fmt: skip
+            continue
+        parse = _parser_of(f)
         groups[f.metadata.get(GROUP, "film")].add_argument(
             flag, dest=f.name, type=parse, default=None, help=f.metadata.get(HELP, "").replace("%", "%%"), metavar=_metavar(flag, parse)
         )

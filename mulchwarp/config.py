@@ -92,6 +92,8 @@ class _FilmRunFields:
     pace_max: float = param(1.0, "--pace-max", 1.0, "adaptive loading: while no bond is near breaking, load up to this many times "
                             "faster than --speedup (default 1: constant speed; tensile: 8; see docs/physics.md)", kind="positive",
                             group="numerics")  # fmt: skip
+    self_contact: bool = param(False, "--self-contact", None, "keep the film's layers at least its thickness apart when it folds "
+                               "(costs steps/s; see docs/architecture.md)", kind="bool", group="numerics")  # fmt: skip
     gravity_m_s2: float = param(0.0, "--gravity", 1.0, "gravitational acceleration along -z [m/s^2] (default 0: off, as in the "
                                 "standard tests; 9.81 on Earth)", kind="nonnegative", group="film")  # fmt: skip
     dt_s: float | None = param(None, "--dt-s", 1.0, "time step [s] (default: dt-safety x stable limit)", kind="positive", group="numerics")
@@ -191,7 +193,7 @@ class _FilmRunFields:
         """The Solver for ``model`` (this config's damping) and the checked time step [s]."""
         from .solver import Solver
 
-        solver = Solver(model, damping=self.damping, gravity_m_s2=(0.0, 0.0, -self.gravity_m_s2))
+        solver = Solver(model, damping=self.damping, gravity_m_s2=(0.0, 0.0, -self.gravity_m_s2), self_contact=self.self_contact)
         dt = self.dt_s if self.dt_s is not None else self.dt_safety * solver.stable_dt_s
         model.check_time_step(dt)
         return solver, dt

@@ -42,6 +42,8 @@ class Measurement:
             divided by that time (the first measure after a fresh State: since t = 0).
         body_contacts: for each body, the number of film nodes in contact.
         max_penetration_m: the largest overlap of a node's sphere with a body [m].
+        self_overlap_m: with self-contact, the largest overlap of a node with a facet of another
+            part of the film (thickness minus distance) [m]; None without.
     """
 
     step: int
@@ -55,6 +57,7 @@ class Measurement:
     body_torque_N_m: dict = dataclasses.field(default_factory=dict)
     body_contacts: dict = dataclasses.field(default_factory=dict)
     max_penetration_m: float = 0.0
+    self_overlap_m: float | None = None
 
 
 class Solver:
@@ -70,6 +73,7 @@ class Solver:
         enforce_stable_dt: :meth:`step` and :meth:`advance` refuse a dt above the stable limit.
         force_terms: the force terms (default: bonds, and gravity if non-zero); see
             :mod:`mulchwarp.forces`. More can be added with :meth:`add_force_term`.
+        self_contact: keep the film's layers apart (:mod:`mulchwarp.selfcontact`).
     """
 
     #: A driven clamp may move at most this fraction of the shortest bond per step.
@@ -84,6 +88,7 @@ class Solver:
         max_speed_m_s=None,
         enforce_stable_dt: bool = True,
         force_terms=None,
+        self_contact: bool = False,
     ):
         self.model = model
         self.damping = require_range("damping", damping, 0.0, 1.0, hi_open=True)
@@ -91,7 +96,14 @@ class Solver:
         from .bodies import BodyContact
 
         # stages after the integrator (position / velocity projections): contact with bodies
-        self.constraints = [BodyContact(model)] if model.bodies is not None else []
+        self.constraints = []
+        if self_contact:
+            from .selfcontact import SelfContact
+
+            self.constraints.append(SelfContact(model))
+        self.body_contact = BodyContact(model) if model.bodies is not None else None
+        if self.body_contact is not None:
+            self.constraints.append(self.body_contact)  # last: nothing may end inside a body
         if int(graph_steps) < 1:
             raise InputError(f"graph_steps must be an integer >= 1, got {graph_steps!r}")
         self.graph_steps = int(graph_steps)
@@ -261,7 +273,11 @@ class Solver:
                 f"reduce dt or the loading speed (stable dt limit {self.stable_dt_s:.4g} s)",
                 step,
             )
-        bodies = self.constraints[0].measure(m, state, self.last_dt_s or 0.0) if self.constraints else None
+        bodies = self.body_contact.measure(m, state, self.last_dt_s or 0.0) if self.body_contact is not None else None
+        self_overlap = None
+        for c in self.constraints:
+            if c.name == "self_contact":
+                self_overlap = c.measure(m, state)
         return Measurement(
             step=step,
             time_s=state.time_s,
@@ -270,6 +286,7 @@ class Solver:
             max_speed_m_s=float(scalars[2]),
             clamp_force_N={name: -group[g].astype(np.float64) for g, name in enumerate(m.clamp_names)},
             broken_bonds=int(np.count_nonzero(state.bond_broken_step.numpy() >= 0)),
+            self_overlap_m=self_overlap,
             **({} if bodies is None else {"body_force_N": bodies["force"], "body_torque_N_m": bodies["torque"],
                                           "body_contacts": bodies["contacts"], "max_penetration_m": bodies["max_penetration_m"]}),
         )  # fmt: skip

@@ -193,3 +193,52 @@ def test_gravity_config_key_and_flag(capsys):
     with pytest.raises(SystemExit) as exit_info:
         main(["tensile", "--gravity", "-1", "--no-usd"])
     assert exit_info.value.code == 2 and "--gravity" in capsys.readouterr().err
+
+
+def _folded_strip(self_contact: bool):
+    """A 12 x 4 mm strip folded in two at x = 6 mm, the upper half 3 D above the lower and moving down onto it,
+    the lower half resting on the ground."""
+    film = mw.rectangle_film(0.004, 0.012, 1e-3)  # 4 mm across (y), 12 mm along (x)
+    b = mw.ModelBuilder(film, mw.FilmMaterial(), mw.ElasticBond(43.3, compression=True))
+    r = b.material.node_radius_m
+    b.add_ground(height_m=-r, friction=0.0)
+    model = b.finalize("cpu")
+    solver = mw.Solver(model, damping=0.2, self_contact=self_contact)
+    state = model.state()
+    p = film.node_pos_m.copy()
+    upper = p[:, 0] > 0.006 + 1e-9
+    p[upper, 0] = 0.012 - p[upper, 0]
+    p[upper, 2] = 3 * model.material.thickness_m
+    state.node_pos.assign(p)
+    v = np.zeros_like(p)
+    v[upper, 2] = -0.05
+    state.node_vel.assign(v)
+    return model, solver, state, upper
+
+
+def _layer_gap(model, x, upper):
+    """Smallest distance from an upper-layer node away from the crease to a lower-layer facet away from it (numpy)."""
+    rest = model.film.node_pos_m
+    top = np.flatnonzero(upper & (rest[:, 0] > 0.0075))
+    lower_facets = model.film.facet_nodes[np.all(rest[model.film.facet_nodes][:, :, 0] < 0.0045, axis=1)]
+    return min(_facet_distances(x, lower_facets, x[i]).min() for i in top)
+
+
+@pytest.mark.parametrize("self_contact", [False, True])
+def test_self_contact_keeps_folded_layers_a_thickness_apart(self_contact):
+    """Pressed onto its lower half, the upper half of a folded strip stays D apart with --self-contact (and the
+    solver's own overlap report agrees); without it the layers merge."""
+    model, solver, state, upper = _folded_strip(self_contact)
+    control = model.control()
+    dt = 0.9 * solver.stable_dt_s
+    D = model.material.thickness_m
+    for _ in range(20):
+        solver.advance(state, control, dt, 50)
+        gap = _layer_gap(model, state.node_pos.numpy(), upper)
+        if self_contact:
+            assert gap >= 0.9 * D
+    m = solver.measure(state, control)
+    if self_contact:
+        assert m.self_overlap_m is not None and m.self_overlap_m < 0.1 * D
+    else:
+        assert gap < 0.5 * D and m.self_overlap_m is None

@@ -1,0 +1,86 @@
+"""Self-contact of the film (opt-in, ``--self-contact``): its layers do not pass through each other.
+
+A constraint stage after the integrator, like body contact (:mod:`mulchwarp.bodies`):
+every free node is kept at least the film thickness D (the PFacet's two faces are D/2 from
+its mid-plane) from every intact facet that is not its own neighbourhood in the flat
+reference (facets whose rest centroid is within ``exclude_rest_distance_m``, default 1.5
+spacings, always touch it). Candidates come from a ``wp.Mesh`` BVH over the film's facets,
+refit on the host before each captured chunk; the query box is widened by the fastest
+node's travel over the chunk. A node that crossed a facet in one step is put back on the
+side it came from. Corrections are split between the node and the facet and applied as the
+mean over all contacts of a node (``apply_facet_pushes``). Kernels:
+``mulchwarp.kernels.contact.film_self_contact`` / ``film_self_penetration``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from mulchwarp import kernels
+
+from .bodies import facet_bonds
+
+
+class SelfContact:
+    """The self-contact stage: prepare() before a step or chunk, apply() after the integrator, measure() for reports."""
+
+    name = "self_contact"
+    modules = (kernels.contact,)
+    graph_version = 0
+
+    def __init__(self, model, exclude_rest_distance_m: float | None = None):
+        self.model = model
+        film = model.film
+        d = model.device
+        self.thickness_m = float(model.material.thickness_m)
+        self.exclude_rest_distance_m = float(exclude_rest_distance_m if exclude_rest_distance_m is not None else 1.5 * film.spacing_m)
+        self.margin_m = self.thickness_m
+        self._facets = wp.array(film.facet_nodes, dtype=wp.vec3i, device=d)
+        self._facet_bonds = wp.array(facet_bonds(film), dtype=wp.vec3i, device=d)
+        self._points = wp.array(film.node_pos_m.astype(np.float32), dtype=wp.vec3, device=d)
+        self._mesh = wp.Mesh(points=self._points, indices=wp.array(film.facet_nodes.ravel(), dtype=wp.int32, device=d))
+        n = model.node_count
+        self._push = wp.zeros(n, dtype=wp.vec3d, device=d)
+        self._push_dv = wp.zeros(n, dtype=wp.vec3d, device=d)
+        self._push_count = wp.zeros(n, dtype=wp.int32, device=d)
+        self._impulse = wp.zeros(n, dtype=wp.vec3d, device=d)  # not reported: internal forces sum to zero
+        self._all = wp.array(np.arange(n, dtype=np.int32), dtype=wp.int32, device=d)
+        self._all_count = wp.array([n], dtype=wp.int32, device=d)
+        self._overlap = wp.zeros(1, dtype=wp.float64, device=d)
+
+    def prepare(self, state, control, horizon_s: float) -> None:
+        """Refit the film's facet BVH; widen the query by twice the fastest node's travel over the horizon."""
+        m = self.model
+        wp.launch(kernels.contact.film_points_f32, dim=m.node_count, inputs=[state.node_pos], outputs=[self._points], device=m.device)
+        self._mesh.refit()
+        v = state.node_vel.numpy()
+        vmax = float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v)))) if len(v) else 0.0
+        self.margin_m = self.thickness_m + 2.0 * vmax * horizon_s
+
+    def apply(self, model, state, control, dt: float) -> None:
+        wp.launch(
+            kernels.contact.film_self_contact,
+            dim=model.node_count,
+            inputs=[model.node_dof_locked, model.node_rest_pos, self._facets, self._facet_bonds, wp.float64(self.thickness_m),
+                    wp.float64(self.exclude_rest_distance_m), wp.float64(self.margin_m), self._mesh.id, wp.float64(dt),
+                    state.bond_broken_step, state.node_pos, state.node_vel],
+            outputs=[self._push, self._push_dv, self._push_count],
+            device=model.device,
+        )  # fmt: skip
+        wp.launch(kernels.contact.apply_facet_pushes, dim=model.node_count,
+                  inputs=[model.node_mass, self._push, self._push_dv, self._push_count, wp.float64(1.0)],
+                  outputs=[state.node_pos, state.node_vel, self._impulse, self._all, self._all_count], device=model.device)  # fmt: skip
+
+    def measure(self, model, state) -> float:
+        """The largest overlap [m] of a node with a facet of another part of the film (0: the layers are apart)."""
+        self._overlap.zero_()
+        wp.launch(
+            kernels.contact.film_self_penetration,
+            dim=model.node_count,
+            inputs=[model.node_rest_pos, self._facets, self._facet_bonds, wp.float64(self.thickness_m), wp.float64(self.exclude_rest_distance_m),
+                    wp.float64(self.margin_m), self._mesh.id, state.bond_broken_step, state.node_pos],
+            outputs=[self._overlap],
+            device=model.device,
+        )  # fmt: skip
+        return float(self._overlap.numpy()[0])
