@@ -204,10 +204,18 @@ def contact_geometry(
 
 @wp.kernel
 def body_advance(
-    # control
+    # model: keyframed motions (per body: first segment, segment count; per segment: times, velocities)
+    key_start: wp.array(dtype=wp.int32),
+    key_count: wp.array(dtype=wp.int32),
+    key_t0: wp.array(dtype=wp.float64),
+    key_t1: wp.array(dtype=wp.float64),
+    key_velocity: wp.array(dtype=wp.vec3d),
+    key_omega: wp.array(dtype=wp.vec3d),
+    sim_time: wp.array(dtype=wp.float64),
+    dt: wp.float64,
+    # control in-out: a keyframed body's velocities are set here, for the contact kernels of this step too
     body_velocity: wp.array(dtype=wp.vec3d),
     body_omega: wp.array(dtype=wp.vec3d),
-    dt: wp.float64,
     # state in-out
     body_pivot: wp.array(dtype=wp.vec3d),
     body_rotation: wp.array(dtype=wp.mat33d),
@@ -215,8 +223,21 @@ def body_advance(
     body_pivot_prev: wp.array(dtype=wp.vec3d),
     body_rotation_prev: wp.array(dtype=wp.mat33d),
 ):
-    """Move every kinematic body by one step of its prescribed motion, over bodies."""
+    """Move every kinematic body by one step of its prescribed motion, over bodies (after the integrator: sim_time is
+    the step's end; a keyframed body takes the segment that holds the step's middle, and holds still after the last)."""
     b = wp.tid()
+    n = key_count[b]
+    if n > 0:
+        t = sim_time[0] - wp.float64(0.5) * dt
+        v = wp.vec3d()
+        w = wp.vec3d()
+        for k in range(n):
+            s = key_start[b] + k
+            if t >= key_t0[s] and t < key_t1[s]:
+                v = key_velocity[s]
+                w = key_omega[s]
+        body_velocity[b] = v
+        body_omega[b] = w
     p = body_pivot[b]
     rot = body_rotation[b]
     body_pivot_prev[b] = p

@@ -33,11 +33,19 @@ MESH, PLANE, SPHERE = 0, 1, 2
 
 @dataclasses.dataclass(frozen=True)
 class Motion:
-    """Prescribed motion of a body: velocity [m/s] of its pivot, angular velocity [rad/s] about it; pivot [m] at t = 0."""
+    """Prescribed motion of a body: velocity [m/s] of its pivot, angular velocity [rad/s] about it; pivot [m] at t = 0.
+
+    Or a keyframed pose path: ``keyframes`` = ((t [s], pivot position (3) [m], rotation vector (3)
+    [rad] from the t = 0 orientation), ...), times increasing from 0 (the first pose is
+    ``pivot_m`` and no rotation). Between keys the pivot moves in a straight line and the body
+    turns at a constant angular velocity (the poses are reached at the keys, to the step);
+    after the last key it holds still. The step sets a keyframed body's velocities itself.
+    """
 
     velocity_m_s: tuple = (0.0, 0.0, 0.0)
     angular_velocity_rad_s: tuple = (0.0, 0.0, 0.0)
     pivot_m: tuple = (0.0, 0.0, 0.0)
+    keyframes: tuple = ()
 
     def __post_init__(self):
         for name in ("velocity_m_s", "angular_velocity_rad_s", "pivot_m"):
@@ -45,6 +53,33 @@ class Motion:
             if v.shape != (3,) or not np.all(np.isfinite(v)):
                 raise InputError(f"motion {name} must be 3 finite numbers, got {getattr(self, name)!r}")
             object.__setattr__(self, name, tuple(float(x) for x in v))
+        if self.keyframes:
+            keys = []
+            for k in self.keyframes:
+                try:
+                    t, p, r = float(k[0]), np.asarray(k[1], dtype=np.float64).reshape(3), np.asarray(k[2], dtype=np.float64).reshape(3)
+                except (TypeError, ValueError, IndexError):
+                    raise InputError(f"motion keyframes: each key is (time_s, (x, y, z), (rx, ry, rz)), got {k!r}") from None
+                if not (np.isfinite(t) and np.all(np.isfinite(p)) and np.all(np.isfinite(r))):
+                    raise InputError(f"motion keyframes must be finite, got {k!r}")
+                keys.append((t, tuple(p.tolist()), tuple(r.tolist())))
+            times = np.array([k[0] for k in keys])
+            if len(keys) < 2 or times[0] != 0.0 or np.any(np.diff(times) <= 0.0):
+                raise InputError(f"motion keyframes: at least 2 keys, times increasing from 0, got times {times.tolist()}")
+            if np.linalg.norm(np.subtract(keys[0][1], self.pivot_m)) > 1e-12 or np.linalg.norm(keys[0][2]) != 0.0:
+                raise InputError("motion keyframes: the key at t = 0 must be pivot_m with no rotation")
+            object.__setattr__(self, "keyframes", tuple(keys))
+
+    def segments(self) -> tuple:
+        """(t0, t1, velocity, angular velocity) of every keyframe segment (constant within it)."""
+        from scipy.spatial.transform import Rotation
+
+        out = []
+        for (t0, p0, r0), (t1, p1, r1) in zip(self.keyframes[:-1], self.keyframes[1:]):
+            dt = t1 - t0
+            rel = Rotation.from_rotvec(r1) * Rotation.from_rotvec(r0).inv()  # world-frame turn from key to key
+            out.append((t0, t1, (np.asarray(p1) - np.asarray(p0)) / dt, rel.as_rotvec() / dt))
+        return tuple(out)
 
 
 STATIC = Motion()
@@ -188,6 +223,28 @@ class BodySet:
         self.pivot0_np = np.array(pivots, dtype=np.float64).reshape(-1, 3)
         self.pivot0 = wp.array(self.pivot0_np, dtype=wp.vec3d, device=d)
         self.friction = wp.array([float(b.friction) for b in bodies], dtype=wp.float64, device=d)
+        # keyframed motions: per body the first segment and the segment count, then flat segment arrays
+        start, count, t0, t1, sv, sw = [], [], [], [], [], []
+        for b in bodies:
+            segs = b.motion.segments() if b.motion.keyframes else ()
+            start.append(len(t0))
+            count.append(len(segs))
+            for a, e, v, w in segs:
+                t0.append(a)
+                t1.append(e)
+                sv.append(v)
+                sw.append(w)
+        self.keyframed = any(count)
+        self.key_start = wp.array(start, dtype=wp.int32, device=d)
+        self.key_count = wp.array(count, dtype=wp.int32, device=d)
+        self.key_t0 = wp.array(t0 or [0.0], dtype=wp.float64, device=d)
+        self.key_t1 = wp.array(t1 or [0.0], dtype=wp.float64, device=d)
+        self.key_velocity = wp.array(np.array(sv or [np.zeros(3)]), dtype=wp.vec3d, device=d)
+        self.key_omega = wp.array(np.array(sw or [np.zeros(3)]), dtype=wp.vec3d, device=d)
+        self.key_max_speed = [max((float(np.linalg.norm(v)) for _, _, v, _ in (b.motion.segments() if b.motion.keyframes else ())), default=0.0)
+                              for b in bodies]  # fmt: skip
+        self.key_max_omega = [max((float(np.linalg.norm(w)) for _, _, _, w in (b.motion.segments() if b.motion.keyframes else ())), default=0.0)
+                              for b in bodies]  # fmt: skip
         self.vertex_pos0 = wp.array(np.concatenate(vert) if vert else np.zeros((0, 3)), dtype=wp.vec3d, device=d)
         self.vertex_body = wp.array(np.concatenate(vert_body) if vert_body else np.zeros(0, np.int32), dtype=wp.int32, device=d)
         self.vertex_count = int(sum(len(v) for v in vert))
@@ -374,8 +431,11 @@ class BodyContact:
 
     def apply(self, model, state, control, dt: float) -> None:
         bs = self.bodies
-        wp.launch(kernels.contact.body_advance, dim=bs.count, inputs=[control.body_velocity, control.body_omega, wp.float64(dt)],
-                  outputs=[state.body_pivot, state.body_rotation, state.body_pivot_prev, state.body_rotation_prev],
+        wp.launch(kernels.contact.body_advance, dim=bs.count,
+                  inputs=[bs.key_start, bs.key_count, bs.key_t0, bs.key_t1, bs.key_velocity, bs.key_omega, state.sim_time,
+                          wp.float64(dt)],
+                  outputs=[control.body_velocity, control.body_omega, state.body_pivot, state.body_rotation,
+                           state.body_pivot_prev, state.body_rotation_prev],
                   device=model.device)  # fmt: skip
         self._node_pass(model, state, control, dt, 1)
         if not (bs.has_mesh or self.thin_tools):

@@ -427,6 +427,8 @@ class Control:
                 reach = 0.0
                 if b.shape.mesh is not None:
                     reach = float(np.max(np.linalg.norm(np.asarray(b.shape.mesh.vertices) - np.asarray(b.motion.pivot_m), axis=1)))
-                speeds.append(float(np.linalg.norm(self.body_velocity_m_s[b.name]))
-                              + reach * float(np.linalg.norm(self.body_angular_velocity_rad_s[b.name])))  # fmt: skip
+                k = self._model.bodies.names.index(b.name)
+                speeds.append(max(float(np.linalg.norm(self.body_velocity_m_s[b.name])), self._model.bodies.key_max_speed[k])
+                              + reach * max(float(np.linalg.norm(self.body_angular_velocity_rad_s[b.name])),
+                                            self._model.bodies.key_max_omega[k]))  # fmt: skip
         self.max_drive_speed_m_s = max(speeds, default=0.0)

@@ -291,6 +291,9 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
                                                                    "torque_y_N_m", "torque_z_N_m", "contacts")]  # fmt: skip
     if model.bodies is not None:
         body_columns.append("max_penetration_m")
+    self_contact = any(c.name == "self_contact" for c in solver.constraints)
+    if self_contact:
+        body_columns.append("self_overlap_m")  # largest overlap of the film's layers (thickness - distance)
     columns = [*BASE_COLUMNS, *spec.columns.keys(), *body_columns, *ENERGY_COLUMNS, "load_pace"]
     usd_every = max(1, int(spec.usd_every), int(math.ceil(max(1, spec.frame_count) / usd_frames_within(model, spec.usd_budget_mb))))
     frame_time_s = steps_per_frame * dt * usd_every
@@ -337,6 +340,8 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
                 bodies += [*meas.body_force_N[b].tolist(), *meas.body_torque_N_m[b].tolist(), meas.body_contacts[b]]
             if model.bodies is not None:
                 bodies.append(meas.max_penetration_m)
+            if self_contact:
+                bodies.append(meas.self_overlap_m)
             ctx.row = [meas.time_s, disp, elong, force, anchor_force, nbroken, *(float(fn(ctx)) for fn in spec.columns.values()),
                        *bodies, meas.kinetic_energy_J, meas.elastic_energy_J, pacer.factor]  # fmt: skip
             rows.append(ctx.row)

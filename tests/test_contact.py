@@ -242,3 +242,33 @@ def test_self_contact_keeps_folded_layers_a_thickness_apart(self_contact):
         assert m.self_overlap_m is not None and m.self_overlap_m < 0.1 * D
     else:
         assert gap < 0.5 * D and m.self_overlap_m is None
+
+
+def test_keyframed_body_reaches_its_poses_and_holds():
+    """A keyframed box: at each key the pivot and orientation are the keyed ones (to one step), then it holds still;
+    bad keys are refused naming the rule."""
+    from scipy.spatial.transform import Rotation
+
+    film = mw.rectangle_film(0.004, 0.004, 1e-3)
+    b = mw.ModelBuilder(film, mw.FilmMaterial(), mw.ElasticBond(43.3))
+    p0 = (0.002, 0.002, 0.01)
+    keys = ((0.0, p0, (0.0, 0.0, 0.0)), (2e-3, (0.003, 0.002, 0.01), (0.0, 0.0, math.pi / 2)),
+            (4e-3, (0.003, 0.004, 0.012), (math.pi / 4, 0.0, math.pi / 2)))  # fmt: skip
+    b.add_body("tool", box((1e-3, 1e-3, 1e-3), center_m=p0), Motion(pivot_m=p0, keyframes=keys))
+    model = b.finalize("cpu")
+    solver, state, control = mw.Solver(model), model.state(), model.control()
+    dt = 2e-3 / round(2e-3 / (0.5 * solver.stable_dt_s))  # keys on whole steps
+    per_key = round(2e-3 / dt)
+    for t, p, r in keys[1:]:
+        solver.advance(state, control, dt, per_key)
+        np.testing.assert_allclose(state.body_pivot.numpy()[0], p, atol=1e-12)
+        np.testing.assert_allclose(state.body_rotation.numpy()[0], Rotation.from_rotvec(r).as_matrix(), atol=1e-9)
+    turn = Rotation.from_rotvec(keys[2][2]) * Rotation.from_rotvec(keys[1][2]).inv()  # the last segment, in the world frame
+    np.testing.assert_allclose(control.body_omega.numpy()[0], turn.as_rotvec() / 2e-3, atol=1e-9)
+    solver.advance(state, control, dt, per_key)  # after the last key: still
+    np.testing.assert_allclose(state.body_pivot.numpy()[0], keys[2][1], atol=1e-12)
+    assert np.all(control.body_velocity.numpy()[0] == 0.0)
+    with pytest.raises(mw.InputError, match="increasing from 0"):
+        Motion(pivot_m=p0, keyframes=((0.0, p0, (0, 0, 0)), (0.0, p0, (0, 0, 0))))
+    with pytest.raises(mw.InputError, match="t = 0 must be pivot_m"):
+        Motion(pivot_m=p0, keyframes=((0.0, (0, 0, 0), (0, 0, 0)), (1.0, p0, (0, 0, 0))))

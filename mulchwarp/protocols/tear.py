@@ -44,6 +44,10 @@ class TearConfig(FilmRunConfig):
     length_m: float = param(0.15, "--length-mm", MM, "specimen length L [mm] (default 150)", kind="positive", group="protocol")
     slit_length_m: float = param(0.075, "--slit-mm", MM, "slit length [mm] (default 75)", kind="positive", group="protocol")
     clamp_length_m: float = param(0.03, "--clamp-mm", MM, "clamped length of each leg [mm] (default 30)", kind="positive", group="protocol")
+    # The tear path of the default specimen is a bifurcation: compression bonds tear straight at dt <= 0.79 x the
+    # stable limit (the round-1 step) and turn 45 degrees at 0.83 x and 0.9 x (docs/tear.md); keep the round-1 step.
+    dt_safety: float = param(0.79, None, 1.0, "dt = dt_safety x the stable limit when dt_s is not given (tear: 0.79, see docs/tear.md)",
+                             group="numerics")  # fmt: skip
     pull_speed_m_s: float = param(STANDARD_SPEED_M_S, "--speed-mm-min", MM_PER_MIN,
                                   "grip separation speed [mm/min] (default 200), before --speedup", kind="positive", group="protocol")
     max_elongation: float = param(5.0, "--max-elongation", 1.0, "stop at this clamp separation / slit length (default 5)",
