@@ -671,6 +671,39 @@ def segment_point_distance(p: wp.vec3d, a: wp.vec3d, b: wp.vec3d) -> wp.float64:
     return wp.length(p - (a + ab * t))
 
 
+@wp.func
+def push_bond(
+    ij: wp.vec2i,
+    t: wp.float64,
+    n: wp.vec3d,
+    pen: wp.float64,
+    dvn: wp.float64,
+    b: wp.int32,
+    node_dof_locked: wp.array(dtype=wp.int32),
+    node_push: wp.array(dtype=wp.vec3d),
+    node_push_dv: wp.array(dtype=wp.vec3d),
+    node_push_count: wp.array(dtype=wp.int32),
+    node_contact_body: wp.array(dtype=wp.int32),
+):
+    """Move the bond's point at t (0: node i, 1: node j) by pen along n, split over its two nodes by least squares,
+    and remove the approaching normal velocity dvn (> 0: the body gains on the bond); accumulated per node."""
+    w2 = (wp.float64(1.0) - t) * (wp.float64(1.0) - t) + t * t
+    for m in range(2):
+        node = ij[m]
+        if node_dof_locked[node] != 0:
+            continue
+        w = wp.float64(1.0) - t
+        if m == 1:
+            w = t
+        dv = wp.vec3d()
+        if dvn > wp.float64(0.0):
+            dv = n * (dvn * w / w2)
+        wp.atomic_add(node_push, node, n * (pen * w / w2))
+        wp.atomic_add(node_push_dv, node, dv)
+        wp.atomic_add(node_push_count, node, 1)
+        node_contact_body[node] = b
+
+
 @wp.kernel
 def bond_body_contact(
     # model
@@ -758,26 +791,11 @@ def bond_body_contact(
             pen = body_sphere_radius[b] + contact_radius - dist
             if pen <= wp.float64(0.0) or dist <= wp.float64(0.0):
                 continue
-            n = d / dist
             x = centre + d
             v = vi * (wp.float64(1.0) - t) + vj * t
             vb = body_point_velocity(x, body_pivot[b], body_velocity[b], body_omega[b])
-            w2 = (wp.float64(1.0) - t) * (wp.float64(1.0) - t) + t * t
-            dvn = wp.dot(vb - v, n)
-            for m in range(2):
-                node = ij[m]
-                if node_dof_locked[node] != 0:
-                    continue
-                w = wp.float64(1.0) - t
-                if m == 1:
-                    w = t
-                dv = wp.vec3d()
-                if dvn > wp.float64(0.0):
-                    dv = n * (dvn * w / w2)
-                wp.atomic_add(node_push, node, n * (pen * w / w2))
-                wp.atomic_add(node_push_dv, node, dv)
-                wp.atomic_add(node_push_count, node, 1)
-                node_contact_body[node] = b
+            push_bond(ij, t, d / dist, pen, wp.dot(vb - v, d / dist), b, node_dof_locked, node_push, node_push_dv, node_push_count,
+                      node_contact_body)  # fmt: skip
             continue
         for k in range(samples):
             t = wp.float64(k + 1) / wp.float64(samples + 1)
@@ -797,22 +815,8 @@ def bond_body_contact(
             n_perp = n_perp / s
             depth = pen / s
             vb = body_point_velocity(x, body_pivot[b], body_velocity[b], body_omega[b])
-            w2 = (wp.float64(1.0) - t) * (wp.float64(1.0) - t) + t * t
-            dvn = wp.dot(vb - v, n_perp)
-            for m in range(2):
-                node = ij[m]
-                if node_dof_locked[node] != 0:
-                    continue
-                w = wp.float64(1.0) - t
-                if m == 1:
-                    w = t
-                dv = wp.vec3d()
-                if dvn > wp.float64(0.0):
-                    dv = n_perp * (dvn * w / w2)
-                wp.atomic_add(node_push, node, n_perp * (depth * w / w2))
-                wp.atomic_add(node_push_dv, node, dv)
-                wp.atomic_add(node_push_count, node, 1)
-                node_contact_body[node] = b
+            push_bond(ij, t, n_perp, depth, wp.dot(vb - v, n_perp), b, node_dof_locked, node_push, node_push_dv, node_push_count,
+                      node_contact_body)  # fmt: skip
 
 
 @wp.kernel
