@@ -951,8 +951,11 @@ def film_self_contact(
     node_push: wp.array(dtype=wp.vec3d),
     node_push_dv: wp.array(dtype=wp.vec3d),
     node_push_count: wp.array(dtype=wp.int32),
+    # the nodes near a fold (made on the host before each captured chunk): active_nodes[:active_count[0]]
+    active_nodes: wp.array(dtype=wp.int32),
+    active_count: wp.array(dtype=wp.int32),
 ):
-    """Keep every node at least the film thickness D from every intact facet it is not part of, over nodes.
+    """Keep every node at least the film thickness D from every intact facet it is not part of, over the listed nodes.
 
     Facets near the node in the flat reference (rest distance below ``exclude_rest_distance``:
     its own ring, which it always touches) are skipped. Sides: the node belongs to the side of
@@ -960,7 +963,10 @@ def film_self_contact(
     crossed another in one fast step is put back. The correction is split half to the node,
     half to the facet (least-squares over its corners), with an inelastic normal velocity.
     """
-    i = wp.tid()
+    slot = wp.tid()
+    if slot >= active_count[0]:
+        return
+    i = active_nodes[slot]
     x = node_pos[i]
     vi = node_vel[i]
     xp = x - vi * dt

@@ -27,7 +27,6 @@ class SelfContact:
 
     name = "self_contact"
     modules = (kernels.contact,)
-    graph_version = 0
 
     def __init__(self, model, exclude_rest_distance_m: float | None = None):
         self.model = model
@@ -48,24 +47,49 @@ class SelfContact:
         self._all = wp.array(np.arange(n, dtype=np.int32), dtype=wp.int32, device=d)
         self._all_count = wp.array([n], dtype=wp.int32, device=d)
         self._overlap = wp.zeros(1, dtype=wp.float64, device=d)
+        self._rest = np.asarray(film.node_pos_m, dtype=np.float64)
+        self._max_bond_m = float(model.bond_initial_length_np.max()) if model.bond_count else 0.0
+        self._active = wp.zeros(64, dtype=wp.int32, device=d)  # the nodes prepare() found near a fold
+        self._active_count = wp.zeros(1, dtype=wp.int32, device=d)
+        self.active_nodes = 0
+        self.graph_version = 0
 
     def prepare(self, state, control, horizon_s: float) -> None:
-        """Refit the film's facet BVH; widen the query by twice the fastest node's travel over the horizon."""
+        """Refit the film's facet BVH; widen the query by twice the fastest node's travel over the horizon; list the
+        nodes near a fold (a k-d tree of the nodes: pairs now closer than the query reach plus a bond length that lie
+        farther apart in the reference than the neighbourhood plus a bond length). A flat or gently curved film lists
+        none, and the kernel then runs over no node. Not covered: a crease tighter than about 1.5 spacings, where a
+        node meets facets 1.5-3 spacings away in the reference but no node farther away."""
+        from scipy.spatial import cKDTree
+
         m = self.model
         wp.launch(kernels.contact.film_points_f32, dim=m.node_count, inputs=[state.node_pos], outputs=[self._points], device=m.device)
         self._mesh.refit()
-        v = state.node_vel.numpy()
+        x, v = state.node_pos.numpy(), state.node_vel.numpy()
         vmax = float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v)))) if len(v) else 0.0
         self.margin_m = self.thickness_m + 2.0 * vmax * horizon_s
+        pairs = cKDTree(x).query_pairs(self.thickness_m + self.margin_m + self._max_bond_m, output_type="ndarray")
+        if len(pairs):
+            rest = np.linalg.norm(self._rest[pairs[:, 0]] - self._rest[pairs[:, 1]], axis=1)
+            pairs = pairs[rest > self.exclude_rest_distance_m + self._max_bond_m]
+        nodes = np.unique(pairs.ravel()).astype(np.int32)
+        if len(nodes) > self._active.shape[0]:
+            self._active = wp.zeros(int(2 ** np.ceil(np.log2(len(nodes)))), dtype=wp.int32, device=m.device)
+            self.graph_version += 1
+        padded = np.zeros(self._active.shape[0], dtype=np.int32)
+        padded[: len(nodes)] = nodes
+        self._active.assign(padded)
+        self._active_count.assign(np.array([len(nodes)], dtype=np.int32))
+        self.active_nodes = int(len(nodes))
 
     def apply(self, model, state, control, dt: float) -> None:
         wp.launch(
             kernels.contact.film_self_contact,
-            dim=model.node_count,
+            dim=self._active.shape[0],
             inputs=[model.node_dof_locked, model.node_rest_pos, self._facets, self._facet_bonds, wp.float64(self.thickness_m),
                     wp.float64(self.exclude_rest_distance_m), wp.float64(self.margin_m), self._mesh.id, wp.float64(dt),
                     state.bond_broken_step, state.node_pos, state.node_vel],
-            outputs=[self._push, self._push_dv, self._push_count],
+            outputs=[self._push, self._push_dv, self._push_count, self._active, self._active_count],
             device=model.device,
         )  # fmt: skip
         wp.launch(kernels.contact.apply_facet_pushes, dim=model.node_count,
