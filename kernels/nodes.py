@@ -38,6 +38,8 @@ def node_integrate(
     sim_time_in: wp.array(dtype=wp.float64),
     # in-out (read, then cleared for the next step)
     node_force: wp.array(dtype=wp.vec3d),
+    # the body each node touched in the last contact stage (-1: none); a node in contact is not damped
+    node_contact_body: wp.array(dtype=wp.int32),
     # out
     node_pos_out: wp.array(dtype=wp.vec3d),
     node_vel_out: wp.array(dtype=wp.vec3d),
@@ -47,7 +49,9 @@ def node_integrate(
     """Semi-implicit Euler step of one node, over nodes; consumes the node's force and clears it.
 
     Clearing here is the first stage of the next step ("clear forces"), fused into this
-    kernel so a step costs one launch less.
+    kernel so a step costs one launch less. Cundall damping is off for a node a body held in
+    the last step: the body drives it, and damping against that motion would add a force the
+    body has to carry (20 % of the bond force at alpha = 0.2; docs/puncture.md).
     """
     i = wp.tid()
     if i == 0:
@@ -58,6 +62,8 @@ def node_integrate(
     force = node_force[i]
     pos = node_pos_in[i]
     vel = node_vel_in[i]
+    if node_contact_body[i] >= 0:
+        damping = wp.float64(0.0)
     if locked == 0:  # fast path of a free node (same arithmetic as the per-axis branch below)
         f = force
         for a in range(3):

@@ -372,6 +372,7 @@ class BodyContact:
         self._max_bond_m = float(model.bond_initial_length_np.max()) if model.bond_count else 0.0
         self._all_nodes_active = any(b.shape.kind == PLANE for b in bs.bodies)
         self._active = None  # candidate lists, made by prepare()
+        self._listed_nodes = None  # the node list of the last prepare()
         self.graph_version = 0  # changes when the candidate arrays are reallocated (captured graphs must be re-made)
 
     def prepare(self, state, control, horizon_s: float) -> None:
@@ -403,9 +404,14 @@ class BodyContact:
         near[self._bond_nodes_np[bonds].ravel()] = True  # every node a listed bond or facet may push
         near[self._facet_nodes_np[facets].ravel()] = True
         nodes = np.flatnonzero(near)
-        if self._active is not None and not self._all_nodes_active:
-            state.node_contact_body.fill_(-1)  # nodes leaving the list keep no stale contact
-            state.node_contact_impulse.zero_()
+        leaving = np.setdiff1d(self._listed_nodes, nodes, assume_unique=True) if self._listed_nodes is not None else ()
+        if len(leaving):  # nodes leaving the list keep no stale contact (it would also switch off their damping)
+            cb, imp = state.node_contact_body.numpy().copy(), state.node_contact_impulse.numpy().copy()
+            cb[leaving] = -1
+            imp[leaving] = 0.0
+            state.node_contact_body.assign(cb)
+            state.node_contact_impulse.assign(imp)
+        self._listed_nodes = nodes
         self._set_active("nodes", nodes)
         self._set_active("bonds", bonds)
         self._set_active("facets", facets)

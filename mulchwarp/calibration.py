@@ -119,13 +119,14 @@ def model_pull_stiffness(model, fixed_clamp: str, pulled_clamp: str, axis: int =
 
 def static_indentation(node_pos_m: np.ndarray, bond_nodes: np.ndarray, bond_stiffness_N_m: np.ndarray, bond_length_m: np.ndarray,
                        fixed: np.ndarray, probe_centre0_m, probe_radius_m: float, contact_radius_m: float, depths_m,
-                       compression: bool = True, penalty_N_m=(1e1, 1e2, 1e3, 1e4), bond_samples: int = 5) -> tuple:  # fmt: skip
+                       compression: bool = True, penalty_N_m=(1e1, 1e2, 1e3, 1e4), bond_samples: int | None = None) -> tuple:  # fmt: skip
     """(probe force [N], clamp reaction [N]) at each probe travel ``depths_m`` [m] from an independent static solve.
 
     The lattice of axial springs (geometrically exact, large deflection; bonds that also push
     when ``compression``) with the ``fixed`` nodes clamped; the probe a rigid sphere of radius
     R whose centre starts at ``probe_centre0_m`` and moves down by each depth; the nodes' spheres
-    (radius r), and ``bond_samples`` points along every bond, may not enter it, enforced by a
+    (radius r), and every bond's point closest to the centre (as the dynamic contact tests a
+    sphere; or ``bond_samples`` fixed points along it, as it tests a mesh), may not enter it, enforced by a
     penalty kappa/2 max(0, R + r - |x - c|)^2 that is
     stiffened through ``penalty_N_m`` (the force converges as the penetration shrinks). Each
     depth starts from the previous solution. L-BFGS (scipy) on the free nodes' coordinates.
@@ -141,7 +142,16 @@ def static_indentation(node_pos_m: np.ndarray, bond_nodes: np.ndarray, bond_stif
     L0 = np.asarray(bond_length_m, dtype=np.float64)
     free = np.flatnonzero(~np.asarray(fixed, dtype=bool))
     reach = float(probe_radius_m) + float(contact_radius_m)
-    samples = np.arange(1, bond_samples + 1) / (bond_samples + 1.0)
+    samples = None if bond_samples is None else np.arange(1, bond_samples + 1) / (bond_samples + 1.0)
+
+    def bond_points(x, c):
+        """Parameters t (per bond) of the bond points held out of the probe: the closest point to its centre (the
+        envelope theorem makes the fixed-t gradient exact), or the fixed samples."""
+        if samples is None:
+            d = x[j] - x[i]
+            t = np.einsum("ij,ij->i", c - x[i], d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300)
+            return [np.clip(t, 0.0, 1.0)]
+        return [np.full(len(i), t) for t in samples]
     x = pos0.copy()
     forces, reactions = [], []
 
@@ -166,15 +176,15 @@ def static_indentation(node_pos_m: np.ndarray, bond_nodes: np.ndarray, bond_stif
                 pen = np.maximum(reach - dist, 0.0)
                 e += 0.5 * kappa * np.sum(pen * pen)
                 g -= (kappa * pen / np.maximum(dist, 1e-300))[:, None] * dv
-                for t in samples:  # the bonds' capsules, as the dynamic contact tests them
-                    p = (1.0 - t) * x[i] + t * x[j]
+                for t in bond_points(x, c):  # the bonds' capsules, as the dynamic contact tests them
+                    p = (1.0 - t)[:, None] * x[i] + t[:, None] * x[j]
                     dp = p - c
                     dd = np.linalg.norm(dp, axis=1)
                     pp = np.maximum(reach - dd, 0.0)
                     e += 0.5 * kappa * np.sum(pp * pp)
                     gp = (kappa * pp / np.maximum(dd, 1e-300))[:, None] * dp
-                    np.add.at(g, i, -(1.0 - t) * gp)
-                    np.add.at(g, j, -t * gp)
+                    np.add.at(g, i, -(1.0 - t)[:, None] * gp)
+                    np.add.at(g, j, -t[:, None] * gp)
                 return e, g[free].ravel()
 
             # push the nodes that the probe would contain out to its surface first (a feasible start)
@@ -191,8 +201,8 @@ def static_indentation(node_pos_m: np.ndarray, bond_nodes: np.ndarray, bond_stif
         pen = np.maximum(reach - dist, 0.0)
         # the penalty pushes the nodes (and bond points) out along dv; the probe feels the opposite (+z: the film pushes it up)
         fz = -np.sum(penalty_N_m[-1] * pen * (dv[:, 2] / np.maximum(dist, 1e-300)))
-        for t in samples:
-            dp = (1.0 - t) * x[i] + t * x[j] - c
+        for t in bond_points(x, c):
+            dp = (1.0 - t)[:, None] * x[i] + t[:, None] * x[j] - c
             dd = np.linalg.norm(dp, axis=1)
             fz -= np.sum(penalty_N_m[-1] * np.maximum(reach - dd, 0.0) * (dp[:, 2] / np.maximum(dd, 1e-300)))
         forces.append(float(fz))

@@ -116,6 +116,7 @@ class Solver:
         self._group_force = wp.zeros(max(1, len(model.clamp_names)), dtype=wp.vec3d, device=d)
         self._scalars = wp.zeros(3, dtype=wp.float64, device=d)  # kinetic, elastic, max speed
         self._nonfinite = wp.zeros(1, dtype=wp.int32, device=d)
+        self._no_contact = wp.full(model.node_count, -1, dtype=wp.int32, device=d)  # no bodies: every node is damped
         self._graphs: dict = {}
         self.last_dt_s: float | None = None
         self._checked: tuple | None = None
@@ -200,7 +201,7 @@ class Solver:
             dim=m.node_count,
             inputs=[m.node_inv_mass, m.node_dof_locked, wp.float64(self.damping), wp.float64(dt),
                     control.node_drive_velocity, state_in.node_pos, state_in.node_vel, state_in.sim_step,
-                    state_in.sim_time, state_in.node_force],
+                    state_in.sim_time, state_in.node_force, getattr(state_in, "node_contact_body", self._no_contact)],
             outputs=[state_out.node_pos, state_out.node_vel, state_out.sim_step, state_out.sim_time],
             device=m.device,
         )  # fmt: skip

@@ -115,9 +115,10 @@ def test_measure_mode_does_not_break_bonds():
     assert np.all(out_broken == 0)  # untouched output buffer
 
 
-def _integrate_numpy(pos, vel, force, inv_mass, locked, drive, damping, dt, gravity):
+def _integrate_numpy(pos, vel, force, inv_mass, locked, drive, damping, dt, gravity, in_contact=None):
     pos, vel = pos.copy(), vel.copy()
     for i in range(pos.shape[0]):
+        alpha = 0.0 if in_contact is not None and in_contact[i] else damping  # a body drives a node in contact
         for a in range(3):
             if (locked[i] >> a) & 1:
                 vel[i, a] = drive[i, a]
@@ -125,14 +126,15 @@ def _integrate_numpy(pos, vel, force, inv_mass, locked, drive, damping, dt, grav
             else:
                 f = force[i, a] + gravity[a] / inv_mass[i]
                 if vel[i, a] != 0:
-                    f -= damping * abs(f) * np.sign(vel[i, a])
+                    f -= alpha * abs(f) * np.sign(vel[i, a])
                 vel[i, a] += dt * f * inv_mass[i]
                 pos[i, a] += dt * vel[i, a]
     return pos, vel
 
 
 def test_integrate_matches_numpy_and_clears_forces():
-    """Semi-implicit Euler with Cundall damping and DOF masks equals a NumPy loop; forces are cleared."""
+    """Semi-implicit Euler with Cundall damping and DOF masks equals a NumPy loop (no damping on nodes a body held in the
+    last contact stage); forces are cleared."""
     rng = np.random.default_rng(6)
     n, d = 64, "cpu"
     pos = rng.normal(size=(n, 3)) * 1e-2
@@ -143,6 +145,7 @@ def test_integrate_matches_numpy_and_clears_forces():
     locked = rng.integers(0, 8, n).astype(np.int32)
     drive = rng.normal(size=(n, 3)) * 1e-2 * (rng.uniform(size=(n, 1)) < 0.5)
     dt, damping, gravity = 1e-6, 0.3, (0.0, 0.0, 0.0)  # gravity is a force term now (test_engine)
+    contact_body = np.where(rng.uniform(size=n) < 0.3, rng.integers(0, 3, n), -1).astype(np.int32)
     out_pos = wp.zeros(n, dtype=wp.vec3d, device=d)
     out_vel = wp.zeros(n, dtype=wp.vec3d, device=d)
     f_arr = wp.array(force, dtype=wp.vec3d, device=d)
@@ -154,11 +157,12 @@ def test_integrate_matches_numpy_and_clears_forces():
         inputs=[wp.array(inv_mass, dtype=wp.float64, device=d), wp.array(locked, dtype=wp.int32, device=d),
                 wp.float64(damping), wp.float64(dt), wp.array(drive, dtype=wp.vec3d, device=d),
                 wp.array(pos, dtype=wp.vec3d, device=d), wp.array(vel, dtype=wp.vec3d, device=d),
-                wp.array([4], dtype=wp.int64, device=d), wp.array([0.5], dtype=wp.float64, device=d), f_arr],
+                wp.array([4], dtype=wp.int64, device=d), wp.array([0.5], dtype=wp.float64, device=d), f_arr,
+                wp.array(contact_body, dtype=wp.int32, device=d)],
         outputs=[out_pos, out_vel, step_out, time_out],
         device=d,
     )  # fmt: skip
-    ref_pos, ref_vel = _integrate_numpy(pos, vel, force, inv_mass, locked, drive, damping, dt, gravity)
+    ref_pos, ref_vel = _integrate_numpy(pos, vel, force, inv_mass, locked, drive, damping, dt, gravity, in_contact=contact_body >= 0)
     np.testing.assert_allclose(out_vel.numpy(), ref_vel, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(out_pos.numpy(), ref_pos, rtol=1e-12, atol=1e-15)
     assert np.all(f_arr.numpy() == 0.0)
