@@ -1,9 +1,11 @@
 """USD export of a run (time samples) and a reader that turns a run back into NumPy arrays.
 
 Layout of a run stage (Z up, metersPerUnit = 1, ``timeCodesPerSecond`` = output
-frames per *simulated* second, time code = simulated time x that rate: regular
-frames fall on whole time codes 0, 1, 2, ...; the frames of the short tail after
-separation may fall between them):
+frames per *simulated* second, time code = simulated time x that rate at constant loading
+speed: regular frames fall on whole time codes 0, 1, 2, ...; the frames of the short tail
+after separation may fall between them; with adaptive loading the codes follow the loading
+clock, the time at the set speed, and ``/Run/Film.mulchwarp:simulatedTime_s`` holds each
+frame's simulated time):
 
 * ``/Run/Film`` (Mesh): the PFacets. ``points`` time-sampled every frame (float32).
   Broken facets (any of their bonds broken) are listed in time-sampled
@@ -128,6 +130,8 @@ class UsdRunWriter:
             Vt.IntArray.FromNumpy(np.arange(model.facet_count, dtype=np.int32))
         )
         self._mesh_points = mesh.CreatePointsAttr()
+        # the simulated time of every frame [s] (time codes follow the loading clock, which adaptive loading runs ahead of)
+        self._sim_time = mesh.GetPrim().CreateAttribute("mulchwarp:simulatedTime_s", Sdf.ValueTypeNames.Double)
         self._mesh_holes = mesh.CreateHoleIndicesAttr()
         self._mesh_extent = mesh.CreateExtentAttr()
 
@@ -206,6 +210,7 @@ class UsdRunWriter:
         t = float(time_code) if time_code is not None else round(float(time_s) * self.stage.GetTimeCodesPerSecond(), 6)
         pos32 = np.ascontiguousarray(node_pos_m, dtype=np.float32)
         self._mesh_points.Set(Vt.Vec3fArray.FromNumpy(pos32), t)
+        self._sim_time.Set(float(time_s), t)
         lo, hi = pos32.min(axis=0), pos32.max(axis=0)
         self._mesh_extent.Set(Vt.Vec3fArray.FromNumpy(np.stack([lo, hi])), t)
         if self._node_points is not None:
@@ -357,9 +362,14 @@ def read_run_usd(path) -> UsdRun:
     meta = dict(stage.GetRootLayer().customLayerData)
     if "run" in meta:
         meta["run"] = json.loads(meta["run"])
+    sim_attr = mesh.GetPrim().GetAttribute("mulchwarp:simulatedTime_s")
+    if sim_attr and sim_attr.GetNumTimeSamples() == codes.size and codes.size:
+        time_s = np.array([sim_attr.Get(t) for t in codes], dtype=np.float64)
+    else:
+        time_s = codes / rate  # files from before adaptive loading: the code is the simulated time x the rate
     return UsdRun(
         time_codes=codes,
-        time_s=codes / rate,
+        time_s=time_s,
         node_pos_m=pos,
         bond_intact=intact,
         bond_strain=strain,

@@ -71,3 +71,14 @@ def test_pacer_rules():
     assert not LoadPacer(visco.spec).enabled
     with pytest.raises(mw.InputError, match="pace_max"):
         tensile.TensileConfig(pace_max=0.5)
+
+
+def test_paced_usd_keeps_whole_codes_and_the_simulated_time(tmp_path):
+    """With pacing the USD's regular frames stay on whole time codes, and each frame carries its real simulated time."""
+    cfg = tensile.TensileConfig(**{**SMALL, "frames": 40}, speedup=200.0, usd_every=1)
+    setup = tensile.build(cfg)
+    result = run_protocol(setup.spec, tmp_path / "u", usd_path=tmp_path / "u" / "run.usda", progress=False)
+    run = mw.usd.read_run_usd(tmp_path / "u")
+    np.testing.assert_allclose(run.time_s, [f.time_s for f in result.frames], rtol=1e-12)
+    regular = run.time_codes[: len(run.time_codes) - 3]
+    assert np.all(regular == np.round(regular)) and result.column("load_pace").max() > 1.0
