@@ -931,6 +931,27 @@ def accumulate_body_impulse(
     wp.atomic_add(body_angular_impulse_sum, b, wp.cross(node_pos[i] - body_pivot[b], j))
 
 
+@wp.func
+def self_contact_pair(
+    i: wp.int32,
+    f: wp.int32,
+    facet_nodes: wp.array(dtype=wp.vec3i),
+    facet_bonds: wp.array(dtype=wp.vec3i),
+    node_rest_pos: wp.array(dtype=wp.vec3d),
+    exclude_rest_distance: wp.float64,
+    bond_broken_step: wp.array(dtype=wp.int64),
+) -> wp.bool:
+    """Whether node i and facet f are tested for self-contact: f is intact, not one of i's facets, and its rest
+    centroid lies at least ``exclude_rest_distance`` from i in the flat reference."""
+    tri = facet_nodes[f]
+    if tri[0] == i or tri[1] == i or tri[2] == i:
+        return False
+    rc = (node_rest_pos[tri[0]] + node_rest_pos[tri[1]] + node_rest_pos[tri[2]]) / wp.float64(3.0)
+    if wp.length(node_rest_pos[i] - rc) < exclude_rest_distance:
+        return False
+    return facet_intact(facet_bonds, bond_broken_step, f)
+
+
 @wp.kernel
 def film_self_contact(
     # model
@@ -978,14 +999,9 @@ def film_self_contact(
     zero = wp.float64(0.0)
     half = wp.float64(0.5)
     while wp.mesh_query_next(query, f):
+        if not self_contact_pair(i, f, facet_nodes, facet_bonds, node_rest_pos, exclude_rest_distance, bond_broken_step):
+            continue
         tri = facet_nodes[f]
-        if tri[0] == i or tri[1] == i or tri[2] == i:
-            continue
-        rc = (node_rest_pos[tri[0]] + node_rest_pos[tri[1]] + node_rest_pos[tri[2]]) / wp.float64(3.0)
-        if wp.length(node_rest_pos[i] - rc) < exclude_rest_distance:
-            continue
-        if not facet_intact(facet_bonds, bond_broken_step, f):
-            continue
         pa = node_pos[tri[0]]
         pb = node_pos[tri[1]]
         pc = node_pos[tri[2]]
@@ -1060,14 +1076,9 @@ def film_self_penetration(
     query = wp.mesh_query_aabb(film_mesh, lo, hi)
     f = wp.int32(0)
     while wp.mesh_query_next(query, f):
+        if not self_contact_pair(i, f, facet_nodes, facet_bonds, node_rest_pos, exclude_rest_distance, bond_broken_step):
+            continue
         tri = facet_nodes[f]
-        if tri[0] == i or tri[1] == i or tri[2] == i:
-            continue
-        rc = (node_rest_pos[tri[0]] + node_rest_pos[tri[1]] + node_rest_pos[tri[2]]) / wp.float64(3.0)
-        if wp.length(node_rest_pos[i] - rc) < exclude_rest_distance:
-            continue
-        if not facet_intact(facet_bonds, bond_broken_step, f):
-            continue
         pa = node_pos[tri[0]]
         pb = node_pos[tri[1]]
         pc = node_pos[tri[2]]

@@ -225,10 +225,13 @@ class BodySet:
         self.friction = wp.array([float(b.friction) for b in bodies], dtype=wp.float64, device=d)
         # keyframed motions: per body the first segment and the segment count, then flat segment arrays
         start, count, t0, t1, sv, sw = [], [], [], [], [], []
+        self.key_max_speed, self.key_max_omega = [], []  # per body, over its segments (0: not keyframed)
         for b in bodies:
             segs = b.motion.segments() if b.motion.keyframes else ()
             start.append(len(t0))
             count.append(len(segs))
+            self.key_max_speed.append(max((float(np.linalg.norm(v)) for _, _, v, _ in segs), default=0.0))
+            self.key_max_omega.append(max((float(np.linalg.norm(w)) for _, _, _, w in segs), default=0.0))
             for a, e, v, w in segs:
                 t0.append(a)
                 t1.append(e)
@@ -241,10 +244,6 @@ class BodySet:
         self.key_t1 = wp.array(t1 or [0.0], dtype=wp.float64, device=d)
         self.key_velocity = wp.array(np.array(sv or [np.zeros(3)]), dtype=wp.vec3d, device=d)
         self.key_omega = wp.array(np.array(sw or [np.zeros(3)]), dtype=wp.vec3d, device=d)
-        self.key_max_speed = [max((float(np.linalg.norm(v)) for _, _, v, _ in (b.motion.segments() if b.motion.keyframes else ())), default=0.0)
-                              for b in bodies]  # fmt: skip
-        self.key_max_omega = [max((float(np.linalg.norm(w)) for _, _, _, w in (b.motion.segments() if b.motion.keyframes else ())), default=0.0)
-                              for b in bodies]  # fmt: skip
         self.vertex_pos0 = wp.array(np.concatenate(vert) if vert else np.zeros((0, 3)), dtype=wp.vec3d, device=d)
         self.vertex_body = wp.array(np.concatenate(vert_body) if vert_body else np.zeros(0, np.int32), dtype=wp.int32, device=d)
         self.vertex_count = int(sum(len(v) for v in vert))
@@ -308,14 +307,16 @@ def sharp_vertices(bodies: BodySet, spacing_m: float) -> tuple:
     return np.concatenate(pos), np.concatenate(nrm), np.concatenate(owner)
 
 
-def facet_bonds(film) -> np.ndarray:
-    """(F, 3) int32: the bond along each facet edge (a->b, b->c, c->a), -1 where an edge has no bond."""
-    bonds = film.bond_nodes
-    key = {(int(min(i, j)), int(max(i, j))): k for k, (i, j) in enumerate(bonds.tolist())}
-    out = np.full(film.facet_nodes.shape, -1, dtype=np.int32)
-    for f, (a, b, c) in enumerate(film.facet_nodes.tolist()):
-        for m, (i, j) in enumerate(((a, b), (b, c), (c, a))):
-            out[f, m] = key.get((min(i, j), max(i, j)), -1)
+def bond_facets(film) -> np.ndarray:
+    """(B, 2) int32: the (up to two) facets along each bond, -1 where a boundary bond has only one."""
+    bonds = film.facet_bonds.ravel()
+    facets = np.repeat(np.arange(film.facet_count, dtype=np.int32), 3)
+    order = np.argsort(bonds, kind="stable")
+    bonds, facets = bonds[order], facets[order]
+    first = np.r_[True, bonds[1:] != bonds[:-1]]  # the first facet of each bond in the sorted list
+    out = np.full((film.bond_count, 2), -1, dtype=np.int32)
+    out[bonds[first], 0] = facets[first]
+    out[bonds[~first], 1] = facets[~first]
     return out
 
 
@@ -334,13 +335,8 @@ class BodyContact:
         self.radius_m = float(model.node_radius_m)
         self.margin_m = float(film.spacing_m)  # facets may move this far between two refits of the film's BVH
         self._facets = wp.array(film.facet_nodes, dtype=wp.vec3i, device=d)
-        fb = facet_bonds(film)
-        self._facet_bonds = wp.array(fb, dtype=wp.vec3i, device=d)
-        bf = np.full((model.bond_count, 2), -1, dtype=np.int32)  # the (up to two) facets along each bond
-        for f, m in zip(*np.nonzero(fb >= 0)):
-            k = fb[f, m]
-            bf[k, 0 if bf[k, 0] < 0 else 1] = f
-        self._bond_facets = wp.array(bf, dtype=wp.vec2i, device=d)
+        self._facet_bonds = wp.array(film.facet_bonds, dtype=wp.vec3i, device=d)
+        self._bond_facets = wp.array(bond_facets(film), dtype=wp.vec2i, device=d)
         # spheres smaller than the spacing (a needle) can pass between nodes: their facets are tested too
         small = [int(b.shape.kind == SPHERE and b.shape.radius_m < film.spacing_m) for b in bs.bodies]
         self.has_sphere = any(small)

@@ -370,10 +370,10 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
                 regular_rows += 1
             if ctx.stopping:
                 break
+            previous = pacer.factor
             factor = pacer.next_factor(elong, nbroken, intact_np, meas.kinetic_energy_J / max(meas.elastic_energy_J, 1e-300))
-            if factor != getattr(control, "_pace", 1.0):
+            if factor != previous:
                 drive(spec, factor)
-                control._pace = factor
             n = next_regular_step - clock
             if elong < spec.dense_until_elongation:  # finer CSV rows for the initial stiffness fit
                 n = min(n, max(1, steps_per_frame // spec.dense_factor))

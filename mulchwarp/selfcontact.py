@@ -19,8 +19,6 @@ import warp as wp
 
 from mulchwarp import kernels
 
-from .bodies import facet_bonds
-
 
 class SelfContact:
     """The self-contact stage: prepare() before a step or chunk, apply() after the integrator, measure() for reports."""
@@ -36,7 +34,7 @@ class SelfContact:
         self.exclude_rest_distance_m = float(exclude_rest_distance_m if exclude_rest_distance_m is not None else 1.5 * film.spacing_m)
         self.margin_m = self.thickness_m
         self._facets = wp.array(film.facet_nodes, dtype=wp.vec3i, device=d)
-        self._facet_bonds = wp.array(facet_bonds(film), dtype=wp.vec3i, device=d)
+        self._facet_bonds = wp.array(film.facet_bonds, dtype=wp.vec3i, device=d)
         self._points = wp.array(film.node_pos_m.astype(np.float32), dtype=wp.vec3, device=d)
         self._mesh = wp.Mesh(points=self._points, indices=wp.array(film.facet_nodes.ravel(), dtype=wp.int32, device=d))
         n = model.node_count
