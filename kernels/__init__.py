@@ -4,7 +4,7 @@ Kernels take arrays and scalars only, never host objects, so each can be
 launched on hand-made arrays in a test and compared with a NumPy reference.
 """
 
-from . import bonds, contact, nodes  # noqa: F401 - the modules themselves, for wp.load_module
+from . import bonds, contact, nodes, soil  # noqa: F401 - the modules themselves, for wp.load_module
 from .bonds import (
     bond_forces_cohesive,
     bond_forces_elastic,
@@ -18,6 +18,7 @@ __all__ = [
     "bonds",
     "contact",
     "nodes",
+    "soil",
     "bond_forces_cohesive",
     "bond_forces_elastic",
     "bond_forces_elastoplastic",

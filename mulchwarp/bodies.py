@@ -309,6 +309,8 @@ def sharp_vertices(bodies: BodySet, spacing_m: float) -> tuple:
 
 def bond_facets(film) -> np.ndarray:
     """(B, 2) int32: the (up to two) facets along each bond, -1 where a boundary bond has only one."""
+    if film.facet_count == 0:
+        return np.full((film.bond_count, 2), -1, dtype=np.int32)
     bonds = film.facet_bonds.ravel()
     facets = np.repeat(np.arange(film.facet_count, dtype=np.int32), 3)
     order = np.argsort(bonds, kind="stable")
@@ -341,8 +343,10 @@ class BodyContact:
         small = [int(b.shape.kind == SPHERE and b.shape.radius_m < film.spacing_m) for b in bs.bodies]
         self.has_sphere = any(small)
         self._facet_test = wp.array(small, dtype=wp.int32, device=d)
+        self.has_film = model.node_count > 0  # without film nodes (soil only) the stage just moves the bodies
         self._points = wp.array(film.node_pos_m.astype(np.float32), dtype=wp.vec3, device=d)
-        self._film_mesh = wp.Mesh(points=self._points, indices=wp.array(film.facet_nodes.ravel(), dtype=wp.int32, device=d))
+        self._film_mesh = (wp.Mesh(points=self._points, indices=wp.array(film.facet_nodes.ravel(), dtype=wp.int32, device=d))
+                           if self.has_film else None)  # fmt: skip
         self._contacts = wp.zeros(max(bs.count, 1), dtype=wp.int32, device=d)
         self._pen = wp.zeros(1, dtype=wp.float64, device=d)
         self._push = wp.zeros(model.node_count, dtype=wp.vec3d, device=d)
@@ -377,6 +381,8 @@ class BodyContact:
         these only). Reach: a body's bounding sphere, plus its travel and twice the fastest node's travel over
         the horizon, plus two bond lengths (a facet's far corners). A plane reaches every node."""
         model, bs = self.model, self.bodies
+        if not self.has_film:
+            return
         if self.thin_tools:
             wp.launch(kernels.contact.film_points_f32, dim=model.node_count, inputs=[state.node_pos], outputs=[self._points],
                       device=model.device)  # fmt: skip
@@ -439,6 +445,8 @@ class BodyContact:
                   outputs=[control.body_velocity, control.body_omega, state.body_pivot, state.body_rotation,
                            state.body_pivot_prev, state.body_rotation_prev],
                   device=model.device)  # fmt: skip
+        if not self.has_film:
+            return
         self._node_pass(model, state, control, dt, 1)
         if not (bs.has_mesh or self.thin_tools):
             return self._accumulate(model, state)
@@ -522,7 +530,7 @@ class BodyContact:
             state.body_impulse_sum.zero_()
             state.body_angular_impulse_sum.zero_()
             state._contact_measured_at_s = t_now
-        if not dt:
+        if not dt or not self.has_film:
             return {"force": force, "torque": torque, "contacts": {n: 0 for n in bs.names}, "max_penetration_m": 0.0}
         wp.launch(kernels.contact.contact_count, dim=model.node_count, inputs=[state.node_contact_body], outputs=[self._contacts],
                   device=model.device)  # fmt: skip

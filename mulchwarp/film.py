@@ -50,6 +50,11 @@ class Film:
     topology: str
     spacing_m: float
 
+    @classmethod
+    def empty(cls) -> "Film":
+        """A film with no nodes (a model of soil and bodies only)."""
+        return cls(np.zeros((0, 3)), np.zeros((0, 3), np.int32), np.zeros((0, 2), np.int32), np.zeros((0, 3), np.int32), "none", 0.0)
+
     @property
     def node_count(self) -> int:
         return int(self.node_pos_m.shape[0])

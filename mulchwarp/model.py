@@ -58,7 +58,15 @@ def resolve_device(device):
 class ModelBuilder:
     """Collects a film, its material, its bond law, modifiers and clamps; ``finalize`` makes the Model."""
 
-    def __init__(self, film: Film, material: FilmMaterial, bond_law, mass_scale: float = 1.0):
+    def __init__(self, film: Film | None, material: FilmMaterial | None = None, bond_law=None, mass_scale: float = 1.0):
+        if film is None:  # soil and bodies only
+            film = Film.empty()
+            if material is None:
+                material = FilmMaterial()
+            if bond_law is None:
+                from .laws import ElasticBond
+
+                bond_law = ElasticBond(stiffness_N_m=1.0)
         if not isinstance(film, Film):
             raise InputError(f"film must be a mulchwarp Film, got {type(film).__name__}")
         if not isinstance(material, FilmMaterial):
@@ -73,6 +81,7 @@ class ModelBuilder:
         self.strength_scatter: StrengthScatter | None = None
         self.clamps: list[Clamp] = []
         self.bodies: list = []
+        self.soil = None
 
     def add_clamp(self, name: str, nodes, axes: str = "xyz") -> None:
         """Lock ``axes`` of ``nodes``; they move at the clamp's prescribed velocity (Control), 0 by default."""
@@ -119,6 +128,16 @@ class ModelBuilder:
 
         self.add_body(name, plane((0.0, 0.0, float(height_m)), (0.0, 0.0, 1.0)), friction=friction)
 
+    def add_soil(self, soil) -> None:
+        """Add a soil of spheres (a :class:`mulchwarp.soil.Soil`), coupled to the film and the bodies."""
+        from .soil import Soil
+
+        if not isinstance(soil, Soil):
+            raise InputError(f"soil must be a mulchwarp.soil.Soil, got {type(soil).__name__}")
+        if self.soil is not None:
+            raise InputError("the model has a soil already; put every particle in one Soil")
+        self.soil = soil
+
     def finalize(self, device: str | None = None) -> Model:
         """Validate, expand per-node and per-bond arrays (SI, host), and make the Model on ``device``."""
         film, material, law = self.film, self.material, self.bond_law
@@ -144,7 +163,7 @@ class ModelBuilder:
         bonds = BondArrays(film.bond_nodes, length0, stiffness, strength, stiffness / float(law.stiffness_N_m), mass, locked)
         bonds = dataclasses.replace(bonds, break_force_N=law.bond_break_force(bonds))
         return Model(film, material, law, bonds, node_group=group, clamps=tuple(self.clamps), mass_scale=self.mass_scale,
-                     anisotropy=self.anisotropy, strength_scatter=self.strength_scatter, device=device, bodies=tuple(self.bodies))  # fmt: skip
+                     anisotropy=self.anisotropy, strength_scatter=self.strength_scatter, device=device, bodies=tuple(self.bodies), soil=self.soil)  # fmt: skip
 
 
 class Model:
@@ -163,7 +182,7 @@ class Model:
     """
 
     def __init__(self, film: Film, material: FilmMaterial, bond_law, bonds: BondArrays, node_group: np.ndarray,
-                 clamps: tuple = (), mass_scale: float = 1.0, anisotropy=None, strength_scatter=None, device=None, bodies=()):  # fmt: skip
+                 clamps: tuple = (), mass_scale: float = 1.0, anisotropy=None, strength_scatter=None, device=None, bodies=(), soil=None):  # fmt: skip
         self.device = resolve_device(device)
         self.film = film
         self.material = material
@@ -206,6 +225,12 @@ class Model:
 
         self.bodies = BodySet(list(bodies), d) if bodies else None
         self.body_names = self.bodies.names if self.bodies else ()
+        self.soil = None
+        if soil is not None:
+            from .soil import ElasticSolid, SoilModel
+
+            # the film as a contact partner: its Young's modulus, the lattice's Poisson ratio 1/3 (docs/physics.md)
+            self.soil = SoilModel(soil, ElasticSolid(material.youngs_modulus_Pa, 1.0 / 3.0), d)
 
     # -- derived quantities -------------------------------------------------------------------
 
@@ -236,8 +261,22 @@ class Model:
         implicit dashpot, by at most sqrt(2)/2). Computed once and kept.
         """
         if self._stable_dt_s is None:
-            self._stable_dt_s = self._stable_time_step_spectral()
+            dt = self._stable_time_step_spectral()
+            if self.soil is not None:
+                dt = min(self._with_soil_contact(dt), self.soil.soil.stable_time_step())
+            self._stable_dt_s = dt
         return self._stable_dt_s
+
+    def _with_soil_contact(self, film_dt: float) -> float:
+        """The film's step with a soil contact's stiffness on its lightest free node: omega^2 adds up (a bound)."""
+        if self.node_count == 0 or not np.isfinite(film_dt):
+            return film_dt
+        k = self.soil.soil.film_contact_stiffness(self.soil.film_solid)
+        free = self.node_dof_locked_np != 0b111
+        if not free.any():
+            return film_dt
+        omega2 = (2.0 / film_dt) ** 2 + k / float(self.node_mass_np[free].min())
+        return 2.0 / math.sqrt(omega2)
 
     def _stiffness_operator(self):
         """(free mask, M^-1/2 L M^-1/2 over the free nodes as a scipy sparse matrix) of the bound above."""
@@ -346,6 +385,9 @@ class State:
         self.law_state_names = tuple(law_state)
         if model.bodies is not None:
             for name, arr in model.bodies.initial_state(model).items():
+                setattr(self, name, arr)
+        if model.soil is not None:
+            for name, arr in model.soil.initial_state(model).items():
                 setattr(self, name, arr)
 
     def arrays(self) -> dict:

@@ -44,6 +44,8 @@ class Measurement:
         max_penetration_m: the largest overlap of a node's sphere with a body [m].
         self_overlap_m: with self-contact, the largest overlap of a node with a facet of another
             part of the film (thickness minus distance) [m]; None without.
+        soil: with a soil, :meth:`mulchwarp.soil.SoilForces.measure`'s dict (energies, largest speed and
+            overlaps, the soil's force and torque on each body); None without.
     """
 
     step: int
@@ -58,6 +60,7 @@ class Measurement:
     body_contacts: dict = dataclasses.field(default_factory=dict)
     max_penetration_m: float = 0.0
     self_overlap_m: float | None = None
+    soil: dict | None = None
 
 
 class Solver:
@@ -74,6 +77,7 @@ class Solver:
         force_terms: the force terms (default: bonds, and gravity if non-zero); see
             :mod:`mulchwarp.forces`. More can be added with :meth:`add_force_term`.
         self_contact: keep the film's layers apart (:mod:`mulchwarp.selfcontact`).
+        soil_damping: Cundall local damping of the soil's particles in [0, 1) (0: physical; to settle a bed).
     """
 
     #: A driven clamp may move at most this fraction of the shortest bond per step.
@@ -89,10 +93,17 @@ class Solver:
         enforce_stable_dt: bool = True,
         force_terms=None,
         self_contact: bool = False,
+        soil_damping: float = 0.0,
     ):
         self.model = model
         self.damping = require_range("damping", damping, 0.0, 1.0, hi_open=True)
         self.force_terms = list(force_terms) if force_terms is not None else default_force_terms(gravity_m_s2)
+        self.soil = None
+        if model.soil is not None:  # the soil: a force term with its own integration stage
+            from .soil import SoilForces
+
+            self.soil = SoilForces(model, gravity_m_s2, damping=soil_damping)
+            self.force_terms.append(self.soil)
         from .bodies import BodyContact
 
         # stages after the integrator (position / velocity projections): contact with bodies
@@ -181,9 +192,13 @@ class Solver:
             raise InputError("Solver.step needs dt [s]: step(state_in, state_out, control, contacts=None, dt=...)")
         dt = self.check_step(control, float(dt))
         self.last_dt_s = dt
-        for c in self.constraints:
+        for c in self._preparers():
             c.prepare(state_in, control, dt)
         self._step(state_in, state_out, control, contacts, dt)
+
+    def _preparers(self) -> list:
+        """Terms and stages with host-side work before a step or a captured chunk (neighbour and candidate lists)."""
+        return [t for t in [*self.force_terms, *self.constraints] if hasattr(t, "prepare")]
 
     def _step(self, state_in: State, state_out: State, control: Control, contacts, dt: float) -> None:
         """The kernels of one step (what a captured graph replays)."""
@@ -191,6 +206,9 @@ class Solver:
         for term in self.force_terms:
             term.eval(self.model, state_in, state_out, control, contacts, state_in.node_force, self._step_energy, mode, dt)
         self._integrate(state_in, state_out, control, dt)
+        for term in self.force_terms:  # terms with their own degrees of freedom (the soil's particles)
+            if hasattr(term, "integrate"):
+                term.integrate(self.model, state_in, state_out, control, dt)
         for c in self.constraints:
             c.apply(self.model, state_out, control, dt)
 
@@ -215,19 +233,22 @@ class Solver:
             return
         dt = self.check_step(control, float(dt))
         self.last_dt_s = dt
-        full, rest = divmod(steps, self.graph_steps)
-        for _ in range(full):
-            for c in self.constraints:  # host-side work once per captured chunk (BVH refit, contact candidates)
-                c.prepare(state, control, self.graph_steps * dt)
-            wp.capture_launch(self._graph(state, control, contacts, dt))
-        if rest:
-            for c in self.constraints:
-                c.prepare(state, control, rest * dt)
-            for _ in range(rest):
-                self._step(state, state, control, contacts, dt)
+        while steps > 0:
+            n = min(self.graph_steps, steps)
+            ok = n
+            for c in self._preparers():  # host-side work once per chunk (BVH refit, contact candidates, neighbour lists)
+                good_s = c.prepare(state, control, n * dt)
+                if good_s is not None:  # the time its lists hold: a shorter chunk if that is less
+                    ok = min(ok, max(1, int(min(good_s / dt, ok))))
+            if ok == self.graph_steps:
+                wp.capture_launch(self._graph(state, control, contacts, dt))
+            else:
+                for _ in range(ok):
+                    self._step(state, state, control, contacts, dt)
+            steps -= ok
 
     def _graph(self, state: State, control: Control, contacts, dt: float):
-        key = (id(state), id(control), id(contacts), dt, tuple(c.graph_version for c in self.constraints))
+        key = (id(state), id(control), id(contacts), dt, tuple(getattr(c, "graph_version", 0) for c in [*self.force_terms, *self.constraints]))
         graph = self._graphs.get(key)
         if graph is None:
             if len(self._graphs) > 8:
@@ -274,6 +295,16 @@ class Solver:
                 f"reduce dt or the loading speed (stable dt limit {self.stable_dt_s:.4g} s)",
                 step,
             )
+        soil = None
+        if self.soil is not None:
+            soil = self.soil.measure(state, control, state.time_s - getattr(state, "_soil_measured_at_s", 0.0))
+            state._soil_measured_at_s = state.time_s
+            if soil["nonfinite"] or soil["max_speed_m_s"] > self.max_speed_m_s:
+                raise DivergenceError(
+                    f"simulation diverged: a soil particle reached {soil['max_speed_m_s']:.4g} m/s (or a non-finite value) at step {step}; "
+                    f"reduce dt (stable dt limit {self.stable_dt_s:.4g} s)",
+                    step,
+                )
         bodies = self.body_contact.measure(m, state, self.last_dt_s or 0.0) if self.body_contact is not None else None
         self_overlap = None
         for c in self.constraints:
@@ -288,6 +319,7 @@ class Solver:
             clamp_force_N={name: -group[g].astype(np.float64) for g, name in enumerate(m.clamp_names)},
             broken_bonds=int(np.count_nonzero(state.bond_broken_step.numpy() >= 0)),
             self_overlap_m=self_overlap,
+            soil=soil,
             **({} if bodies is None else {"body_force_N": bodies["force"], "body_torque_N_m": bodies["torque"],
                                           "body_contacts": bodies["contacts"], "max_penetration_m": bodies["max_penetration_m"]}),
         )  # fmt: skip

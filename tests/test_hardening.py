@@ -183,7 +183,7 @@ def test_ctrl_c_in_post_processing_keeps_the_summary_and_replot_finishes_it(tmp_
 
 def test_sigterm_stops_like_ctrl_c_and_keeps_the_outputs(tmp_path):
     out = tmp_path / "run"
-    args = ["tensile", "--width-mm", "6", "--length-mm", "18", "--speedup", "20", "--frames", "200", "--quiet", "--out", str(out)]
+    args = ["tensile", "--width-mm", "6", "--length-mm", "18", "--speedup", "2", "--pace-max", "1", "--frames", "200", "--quiet", "--out", str(out)]
     p = subprocess.Popen([sys.executable, "-m", "mulchwarp", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     _wait_for(out / "curve.csv", p)
     time.sleep(1.0)

@@ -1,0 +1,491 @@
+"""Soil kernels: spheres with Hertz-Mindlin contact, rolling resistance and linear cohesion.
+
+One contact law for every pair of materials (soil-soil, soil-body, soil-film), evaluated
+by :func:`hertz_mindlin` with the pair's parameters (:class:`ContactPair`):
+
+* normal: Hertz ``F = 4/3 E* sqrt(R*) d^1.5`` plus a viscous term
+  ``-gamma sqrt(S_n m*) v_n`` with ``S_n = 2 E* sqrt(R* d)`` (Tsuji's form, as EDEM's and
+  YADE's Hertz-Mindlin); gamma comes from the restitution coefficient by solving the
+  contact's dimensionless equation (``mulchwarp.soil.damping_from_restitution``), so the
+  restitution is the prescribed one at every impact speed. The total normal force is
+  never attractive (the damping cannot pull); cohesion is separate.
+* tangential: Mindlin's spring ``S_t = 8 G* sqrt(R* d)`` on the tangential displacement
+  kept per contact across steps (rotated into the current tangent plane each step), the
+  same viscous term with S_t, and Coulomb's limit ``|F_t| <= mu F_n`` (sliding caps the
+  spring).
+* rolling resistance: elastic-plastic spring (EPSD, Ai et al. 2011, as LIGGGHTS'
+  ``epsd2``): a torque spring ``k_r = S_t R*^2`` on the relative rolling angle, capped at
+  ``mu_r R* F_n`` (F_n the elastic normal force); while rolling it is the constant torque
+  ``mu_r R* F_n`` against the rolling direction.
+* cohesion (optional): EDEM's linear cohesion, an attraction ``k_c A`` with the Hertz
+  contact area ``A = pi R* d`` and the energy density k_c [J/m^3], while in contact.
+
+Neighbours: a Verlet list per particle (capacity ``slots``; ``-1`` ends it), built from a
+``wp.HashGrid`` with a skin distance (``build_neighbours``) and reused until a particle
+could have moved half the skin; the contact history lives in the list and is carried
+over to the new list by matching the neighbour's index. Each pair is evaluated by both
+of its particles (a gather: no atomics, deterministic); each keeps its own copy of the
+history, mirror images of each other.
+
+Units: positions [m], velocities [m/s], angular velocities [rad/s], forces [N], torques
+[N m], masses [kg], time [s].
+"""
+
+import warp as wp
+
+from .contact import closest_on_triangle, contact_geometry, facet_intact
+from .nodes import cundall_damped
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.struct
+class ContactPair:
+    """Hertz-Mindlin parameters of one pair of materials."""
+
+    e_star: wp.float64  # effective Young's modulus E* [Pa]
+    g_star: wp.float64  # effective shear modulus G* [Pa]
+    damping: wp.float64  # gamma: the viscous coefficient from the restitution [-]
+    friction: wp.float64  # Coulomb mu [-]
+    rolling: wp.float64  # rolling resistance mu_r [-]
+    cohesion: wp.float64  # linear cohesion energy density k_c [J/m^3]
+
+
+@wp.struct
+class Bodies:
+    """The kinematic bodies, as the soil sees them (poses from the state)."""
+
+    count: wp.int32
+    kind: wp.array(dtype=wp.int32)
+    watertight_reach: wp.array(dtype=wp.float64)
+    mesh: wp.array(dtype=wp.uint64)
+    plane_normal: wp.array(dtype=wp.vec3d)
+    sphere_radius: wp.array(dtype=wp.float64)
+    pivot0: wp.array(dtype=wp.vec3d)
+    center0: wp.array(dtype=wp.vec3d)
+    bound_radius: wp.array(dtype=wp.float64)
+    velocity: wp.array(dtype=wp.vec3d)
+    omega: wp.array(dtype=wp.vec3d)
+    pivot: wp.array(dtype=wp.vec3d)
+    rotation: wp.array(dtype=wp.mat33d)
+    pivot_prev: wp.array(dtype=wp.vec3d)
+    rotation_prev: wp.array(dtype=wp.mat33d)
+
+
+@wp.func
+def tangent_part(h: wp.vec3d, n: wp.vec3d) -> wp.vec3d:
+    """h turned into the plane normal to n, keeping its length (the history of a contact whose normal turned)."""
+    t = h - n * wp.dot(h, n)
+    lt = wp.length(t)
+    lh = wp.length(h)
+    if lt > wp.float64(0.0):
+        return t * (lh / lt)
+    return wp.vec3d(wp.float64(0.0), wp.float64(0.0), wp.float64(0.0))
+
+
+@wp.func
+def hertz_mindlin(
+    overlap: wp.float64,
+    n: wp.vec3d,
+    v_rel: wp.vec3d,
+    w_rel: wp.vec3d,
+    r_eff: wp.float64,
+    m_eff: wp.float64,
+    pair: ContactPair,
+    hist_t: wp.vec3d,
+    hist_r: wp.vec3d,
+    dt: wp.float64,
+):
+    """Contact force on particle i and rolling torque on it, and the updated histories.
+
+    ``n``: unit normal towards i; ``v_rel``: velocity of i's contact point relative to the
+    other's; ``w_rel``: angular velocity of i relative to the other; ``hist_t``: tangential
+    displacement [m]; ``hist_r``: rolling-spring torque [N m]. Returns (force [N], rolling
+    torque [N m], hist_t, hist_r, elastic normal force [N]).
+    """
+    zero = wp.float64(0.0)
+    sq = wp.sqrt(r_eff * overlap)
+    s_n = wp.float64(2.0) * pair.e_star * sq
+    s_t = wp.float64(8.0) * pair.g_star * sq
+    fn_el = wp.float64(4.0 / 3.0) * pair.e_star * sq * overlap
+    vn = wp.dot(v_rel, n)
+    fn = wp.max(fn_el - pair.damping * wp.sqrt(s_n * m_eff) * vn, zero)
+    f_coh = pair.cohesion * wp.float64(3.141592653589793) * r_eff * overlap
+    # tangential: Mindlin spring on the accumulated slip, viscous term, Coulomb cap
+    vt = v_rel - n * vn
+    ht = tangent_part(hist_t, n) + vt * dt
+    f_spring = ht * (-s_t)
+    ft = f_spring - vt * (pair.damping * wp.sqrt(s_t * m_eff))
+    limit = pair.friction * fn
+    ls = wp.length(f_spring)
+    if ls > limit:
+        # sliding: the spring is held at the Coulomb limit, no viscous term
+        scale = zero
+        if ls > zero:
+            scale = limit / ls
+        ht = ht * scale
+        ft = ht * (-s_t)
+    else:
+        lf = wp.length(ft)
+        if lf > limit and lf > zero:
+            ft = ft * (limit / lf)
+    # rolling: elastic-plastic torque spring k_r = S_t R*^2, capped at mu_r R* F_n
+    wr = w_rel - n * wp.dot(w_rel, n)
+    hr = tangent_part(hist_r, n) - wr * (s_t * r_eff * r_eff * dt)
+    m_lim = pair.rolling * r_eff * fn_el
+    lr = wp.length(hr)
+    if lr > m_lim:
+        scale_r = zero
+        if lr > zero:
+            scale_r = m_lim / lr
+        hr = hr * scale_r
+    return n * (fn - f_coh) + ft, hr, ht, hr, fn_el
+
+
+@wp.kernel
+def soil_points_f32(pos: wp.array(dtype=wp.vec3d), points: wp.array(dtype=wp.vec3)):
+    i = wp.tid()
+    p = pos[i]
+    points[i] = wp.vec3(wp.float32(p[0]), wp.float32(p[1]), wp.float32(p[2]))
+
+
+@wp.kernel
+def build_neighbours(
+    grid: wp.uint64,
+    points: wp.array(dtype=wp.vec3),
+    pos: wp.array(dtype=wp.vec3d),
+    radius: wp.array(dtype=wp.float64),
+    r_max: wp.float64,
+    skin: wp.float64,
+    slots: wp.int32,
+    old_slots: wp.int32,
+    old_nbr: wp.array(dtype=wp.int32),
+    old_hist_t: wp.array(dtype=wp.vec3d),
+    old_hist_r: wp.array(dtype=wp.vec3d),
+    # out
+    nbr: wp.array(dtype=wp.int32),
+    hist_t: wp.array(dtype=wp.vec3d),
+    hist_r: wp.array(dtype=wp.vec3d),
+    count: wp.array(dtype=wp.int32),
+):
+    """Over particles: the list of particles within r_i + r_j + skin (from the hash grid), histories carried over."""
+    i = wp.tid()
+    xi = pos[i]
+    ri = radius[i]
+    p = points[i]
+    q = wp.hash_grid_query(grid, p, wp.float32(ri + r_max + skin) * wp.float32(1.0001) + wp.float32(1e-9))
+    j = int(0)
+    n = int(0)
+    while wp.hash_grid_query_next(q, j):
+        if j != i:
+            if wp.length(pos[j] - xi) < ri + radius[j] + skin:
+                if n < slots:
+                    s = i * slots + n
+                    nbr[s] = j
+                    ht = wp.vec3d(wp.float64(0.0), wp.float64(0.0), wp.float64(0.0))
+                    hr = ht
+                    for k in range(old_slots):
+                        o = i * old_slots + k
+                        oj = old_nbr[o]
+                        if oj < 0:
+                            break
+                        if oj == j:
+                            ht = old_hist_t[o]
+                            hr = old_hist_r[o]
+                            break
+                    hist_t[s] = ht
+                    hist_r[s] = hr
+                n += 1
+    for k in range(n, slots):
+        nbr[i * slots + k] = -1
+    count[i] = n
+
+
+@wp.kernel
+def build_film_candidates(
+    film_mesh: wp.uint64,
+    facets: wp.array(dtype=wp.vec3i),
+    node_pos: wp.array(dtype=wp.vec3d),
+    node_radius: wp.float64,
+    pos: wp.array(dtype=wp.vec3d),
+    radius: wp.array(dtype=wp.float64),
+    skin: wp.float64,
+    slots: wp.int32,
+    # out
+    cand: wp.array(dtype=wp.int32),
+    count: wp.array(dtype=wp.int32),
+):
+    """Over particles: the film facets within r_i + r_node + skin (from the film's BVH, just refitted)."""
+    i = wp.tid()
+    xi = pos[i]
+    reach = radius[i] + node_radius + skin
+    lo = wp.vec3(wp.float32(xi[0] - reach), wp.float32(xi[1] - reach), wp.float32(xi[2] - reach))
+    hi = wp.vec3(wp.float32(xi[0] + reach), wp.float32(xi[1] + reach), wp.float32(xi[2] + reach))
+    q = wp.mesh_query_aabb(film_mesh, lo, hi)
+    f = int(0)
+    n = int(0)
+    while wp.mesh_query_aabb_next(q, f):
+        tri = facets[f]
+        a = node_pos[tri[0]]
+        b = node_pos[tri[1]]
+        c = node_pos[tri[2]]
+        w = closest_on_triangle(xi, a, b, c)
+        cp = a * w[0] + b * w[1] + c * w[2]
+        if wp.length(xi - cp) < reach:
+            if n < slots:
+                cand[i * slots + n] = f
+            n += 1
+    for k in range(n, slots):
+        cand[i * slots + k] = -1
+    count[i] = n
+
+
+@wp.kernel
+def soil_forces(
+    mode: wp.int32,
+    dt: wp.float64,
+    # particles (model)
+    radius: wp.array(dtype=wp.float64),
+    mass: wp.array(dtype=wp.float64),
+    # particles (state in)
+    pos: wp.array(dtype=wp.vec3d),
+    vel: wp.array(dtype=wp.vec3d),
+    omega: wp.array(dtype=wp.vec3d),
+    slots: wp.int32,
+    nbr: wp.array(dtype=wp.int32),
+    hist_t_in: wp.array(dtype=wp.vec3d),
+    hist_r_in: wp.array(dtype=wp.vec3d),
+    soil_soil: ContactPair,
+    # bodies
+    bodies: Bodies,
+    soil_body: ContactPair,
+    body_hist_t_in: wp.array2d(dtype=wp.vec3d),
+    body_hist_r_in: wp.array2d(dtype=wp.vec3d),
+    # film
+    film_slots: wp.int32,
+    film_cand: wp.array(dtype=wp.int32),
+    facets: wp.array(dtype=wp.vec3i),
+    facet_bonds: wp.array(dtype=wp.vec3i),
+    bond_broken_step: wp.array(dtype=wp.int64),
+    node_pos: wp.array(dtype=wp.vec3d),
+    node_vel: wp.array(dtype=wp.vec3d),
+    node_mass: wp.array(dtype=wp.float64),
+    node_radius: wp.float64,
+    soil_film: ContactPair,
+    film_hist_t_in: wp.array(dtype=wp.vec3d),
+    film_hist_r_in: wp.array(dtype=wp.vec3d),
+    # out
+    force: wp.array(dtype=wp.vec3d),
+    torque: wp.array(dtype=wp.vec3d),
+    hist_t_out: wp.array(dtype=wp.vec3d),
+    hist_r_out: wp.array(dtype=wp.vec3d),
+    body_hist_t_out: wp.array2d(dtype=wp.vec3d),
+    body_hist_r_out: wp.array2d(dtype=wp.vec3d),
+    film_hist_t_out: wp.array(dtype=wp.vec3d),
+    film_hist_r_out: wp.array(dtype=wp.vec3d),
+    node_force: wp.array(dtype=wp.vec3d),
+    body_impulse: wp.array(dtype=wp.vec3d),
+    body_angular_impulse: wp.array(dtype=wp.vec3d),
+    stats: wp.array(dtype=wp.float64),
+):
+    """Over particles: the contact force and torque on each (written, not added), the reactions on film
+    nodes (added to node_force) and on bodies (impulses added), updated histories (mode != 0).
+
+    ``stats``: [0] largest overlap / radius against a body, [1] against the film, [2] between
+    particles, [3] elastic energy of the normal springs [J] (mode 0 only), all since last reset.
+    """
+    i = wp.tid()
+    zero = wp.float64(0.0)
+    z3 = wp.vec3d(zero, zero, zero)
+    xi = pos[i]
+    vi = vel[i]
+    wi = omega[i]
+    ri = radius[i]
+    mi = mass[i]
+    f = z3
+    t = z3
+    energy = zero
+    # particles: the Verlet list
+    for k in range(slots):
+        s = i * slots + k
+        j = nbr[s]
+        if j < 0:
+            break
+        dx = xi - pos[j]
+        d = wp.length(dx)
+        rj = radius[j]
+        overlap = ri + rj - d
+        if overlap > zero and d > zero:
+            n = dx / d
+            ai = ri - wp.float64(0.5) * overlap
+            aj = rj - wp.float64(0.5) * overlap
+            wj = omega[j]
+            v_rel = vi - vel[j] - wp.cross(wi, n) * ai - wp.cross(wj, n) * aj
+            mj = mass[j]
+            fc, tr, ht, hr, fe = hertz_mindlin(overlap, n, v_rel, wi - wj, ri * rj / (ri + rj), mi * mj / (mi + mj), soil_soil,
+                                               hist_t_in[s], hist_r_in[s], dt)  # fmt: skip
+            f += fc
+            t += wp.cross(n * (-ai), fc) + tr
+            energy += wp.float64(0.2) * fe * overlap  # half of each pair's 2/5 F d (both particles count it)
+            wp.atomic_max(stats, 2, overlap / wp.min(ri, rj))
+            if mode != 0:
+                hist_t_out[s] = ht
+                hist_r_out[s] = hr
+        elif mode != 0:
+            hist_t_out[s] = z3
+            hist_r_out[s] = z3
+    # bodies (kinematic)
+    for b in range(bodies.count):
+        g = contact_geometry(bodies.kind[b], bodies.watertight_reach[b], bodies.mesh[b], bodies.plane_normal[b],
+                             bodies.sphere_radius[b], bodies.center0[b], bodies.pivot[b], bodies.rotation[b], bodies.pivot_prev[b],
+                             bodies.rotation_prev[b], bodies.pivot0[b], xi, xi - vi * dt, ri)  # fmt: skip
+        overlap_b = g[3]
+        if overlap_b > zero:
+            n = wp.vec3d(g[0], g[1], g[2])
+            cp = xi - n * (ri - overlap_b)  # the contact point, on the body's surface
+            vb = bodies.velocity[b] + wp.cross(bodies.omega[b], cp - bodies.pivot[b])
+            ai = ri - overlap_b
+            v_rel = vi - wp.cross(wi, n) * ai - vb
+            r_eff = ri
+            if bodies.kind[b] == 2:  # a sphere is curved: R* = r R / (r + R)
+                r_eff = ri * bodies.sphere_radius[b] / (ri + bodies.sphere_radius[b])
+            fc, tr, ht, hr, fe = hertz_mindlin(overlap_b, n, v_rel, wi - bodies.omega[b], r_eff, mi, soil_body,
+                                               body_hist_t_in[i, b], body_hist_r_in[i, b], dt)  # fmt: skip
+            f += fc
+            t += wp.cross(n * (-ai), fc) + tr
+            energy += wp.float64(0.4) * fe * overlap_b
+            wp.atomic_max(stats, 0, overlap_b / ri)
+            if mode != 0:
+                body_hist_t_out[i, b] = ht
+                body_hist_r_out[i, b] = hr
+                wp.atomic_add(body_impulse, b, fc * (-dt))
+                wp.atomic_add(body_angular_impulse, b, (wp.cross(cp - bodies.pivot[b], -fc) - tr) * dt)
+        elif mode != 0:
+            body_hist_t_out[i, b] = z3
+            body_hist_r_out[i, b] = z3
+    # film: the closest intact facet among the candidates
+    best = int(-1)
+    best_d = wp.float64(1e30)
+    best_w = z3
+    for k in range(film_slots):
+        fid = film_cand[i * film_slots + k]
+        if fid < 0:
+            break
+        if facet_intact(facet_bonds, bond_broken_step, fid):
+            tri = facets[fid]
+            a = node_pos[tri[0]]
+            bb = node_pos[tri[1]]
+            c = node_pos[tri[2]]
+            w = closest_on_triangle(xi, a, bb, c)
+            cp = a * w[0] + bb * w[1] + c * w[2]
+            dd = wp.length(xi - cp)
+            if dd < best_d:
+                best_d = dd
+                best = fid
+                best_w = w
+    touching = int(0)
+    if best >= 0:
+        overlap_f = ri + node_radius - best_d
+        if overlap_f > zero and best_d > zero:
+            touching = 1
+            tri = facets[best]
+            cp = node_pos[tri[0]] * best_w[0] + node_pos[tri[1]] * best_w[1] + node_pos[tri[2]] * best_w[2]
+            n = (xi - cp) / best_d
+            vf = node_vel[tri[0]] * best_w[0] + node_vel[tri[1]] * best_w[1] + node_vel[tri[2]] * best_w[2]
+            mf = node_mass[tri[0]] * best_w[0] + node_mass[tri[1]] * best_w[1] + node_mass[tri[2]] * best_w[2]
+            ai = ri - overlap_f
+            v_rel = vi - wp.cross(wi, n) * ai - vf
+            fc, tr, ht, hr, fe = hertz_mindlin(overlap_f, n, v_rel, wi, ri, mi * mf / (mi + mf), soil_film, film_hist_t_in[i],
+                                               film_hist_r_in[i], dt)  # fmt: skip
+            f += fc
+            t += wp.cross(n * (-ai), fc) + tr
+            energy += wp.float64(0.4) * fe * overlap_f
+            wp.atomic_max(stats, 1, overlap_f / ri)
+            for c3 in range(3):
+                wp.atomic_add(node_force, tri[c3], fc * (-best_w[c3]))
+            if mode != 0:
+                film_hist_t_out[i] = ht
+                film_hist_r_out[i] = hr
+    if touching == 0 and mode != 0:
+        film_hist_t_out[i] = z3
+        film_hist_r_out[i] = z3
+    force[i] = f
+    torque[i] = t
+    if mode == 0:
+        wp.atomic_add(stats, 3, energy)
+
+
+@wp.kernel
+def soil_integrate(
+    dt: wp.float64,
+    gravity: wp.vec3d,
+    damping: wp.float64,
+    radius: wp.array(dtype=wp.float64),
+    inv_mass: wp.array(dtype=wp.float64),
+    fixed: wp.array(dtype=wp.int32),
+    force: wp.array(dtype=wp.vec3d),
+    torque: wp.array(dtype=wp.vec3d),
+    pos_in: wp.array(dtype=wp.vec3d),
+    vel_in: wp.array(dtype=wp.vec3d),
+    omega_in: wp.array(dtype=wp.vec3d),
+    advance_clock: wp.int32,
+    sim_step_in: wp.array(dtype=wp.int64),
+    sim_time_in: wp.array(dtype=wp.float64),
+    pos_out: wp.array(dtype=wp.vec3d),
+    vel_out: wp.array(dtype=wp.vec3d),
+    omega_out: wp.array(dtype=wp.vec3d),
+    sim_step_out: wp.array(dtype=wp.int64),
+    sim_time_out: wp.array(dtype=wp.float64),
+):
+    """Semi-implicit Euler of one sphere (translation and rotation, I = 2/5 m r^2); a fixed particle keeps still.
+
+    ``damping``: Cundall local damping of the total force (gravity included) and torque, per
+    component (as YADE's NewtonIntegrator; 0 for physical runs, ~0.2-0.3 to settle a bed fast).
+    ``advance_clock``: the soil advances the step counter and clock (a model without film nodes).
+    """
+    i = wp.tid()
+    if advance_clock != 0 and i == 0:
+        sim_step_out[0] = sim_step_in[0] + wp.int64(1)
+        sim_time_out[0] = sim_time_in[0] + dt
+    if fixed[i] != 0:
+        pos_out[i] = pos_in[i]
+        vel_out[i] = wp.vec3d(wp.float64(0.0), wp.float64(0.0), wp.float64(0.0))
+        omega_out[i] = wp.vec3d(wp.float64(0.0), wp.float64(0.0), wp.float64(0.0))
+        return
+    im = inv_mass[i]
+    r = radius[i]
+    m = wp.float64(1.0) / im
+    fi = force[i] + gravity * m
+    ti = torque[i]
+    vi = vel_in[i]
+    wi = omega_in[i]
+    if damping > wp.float64(0.0):
+        fi = wp.vec3d(cundall_damped(fi[0], vi[0], damping), cundall_damped(fi[1], vi[1], damping), cundall_damped(fi[2], vi[2], damping))
+        ti = wp.vec3d(cundall_damped(ti[0], wi[0], damping), cundall_damped(ti[1], wi[1], damping), cundall_damped(ti[2], wi[2], damping))
+    v = vi + fi * (im * dt)
+    w = wi + ti * (im * wp.float64(2.5) / (r * r) * dt)
+    vel_out[i] = v
+    omega_out[i] = w
+    pos_out[i] = pos_in[i] + v * dt
+
+
+@wp.kernel
+def soil_measure(
+    mass: wp.array(dtype=wp.float64),
+    radius: wp.array(dtype=wp.float64),
+    vel: wp.array(dtype=wp.vec3d),
+    omega: wp.array(dtype=wp.vec3d),
+    pos: wp.array(dtype=wp.vec3d),
+    out: wp.array(dtype=wp.float64),
+):
+    """[0] kinetic energy (translation + rotation) [J], [1] largest speed [m/s], [2] non-finite count."""
+    i = wp.tid()
+    v = vel[i]
+    w = omega[i]
+    m = mass[i]
+    r = radius[i]
+    wp.atomic_add(out, 0, wp.float64(0.5) * m * wp.dot(v, v) + wp.float64(0.2) * m * r * r * wp.dot(w, w))
+    wp.atomic_max(out, 1, wp.length(v))
+    x = pos[i]
+    if not (wp.isfinite(x[0]) and wp.isfinite(x[1]) and wp.isfinite(x[2]) and wp.isfinite(v[0]) and wp.isfinite(v[1]) and wp.isfinite(v[2])):
+        wp.atomic_add(out, 2, wp.float64(1.0))

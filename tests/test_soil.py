@@ -1,0 +1,230 @@
+"""Soil DEM: Hertz-Mindlin contacts against their closed-form solutions, invariants, film and body coupling."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mulchwarp import FilmMaterial, InputError, ModelBuilder, Solver, rectangle_film
+from mulchwarp.laws import ElasticBond
+from mulchwarp.soil import (
+    STEEL,
+    ContactPair,
+    ElasticSolid,
+    Soil,
+    SoilMaterial,
+    damping_from_restitution,
+    effective_moduli,
+    hertz_contact_time_s,
+)
+
+R = 1.5e-3
+G = 9.81
+
+
+def _soil_model(soil, ground=False, film=None, material=None, law=None, clamp=None):
+    b = ModelBuilder(film, material, law)
+    b.add_soil(soil)
+    if ground:
+        b.add_ground(0.0)
+    if clamp is not None:
+        b.add_clamp("edge", clamp)
+    return b.finalize("cpu")
+
+
+def _head_on(e: float, speed: float = 0.5):
+    """Two equal spheres approaching at ``speed``: (rebound / impact speed, contact duration [s], model)."""
+    soil = Soil(np.array([[0.0, 0.0, 0.0], [2 * R + 2e-6, 0.0, 0.0]]), R, soil_soil=ContactPair(restitution=e, friction=0.5),
+                velocities_m_s=np.array([[speed / 2, 0, 0], [-speed / 2, 0, 0]]))  # fmt: skip
+    model = _soil_model(soil)
+    solver = Solver(model)
+    state, control = model.state(), model.control()
+    dt = model.stable_time_step() / 20
+    t_start = t_end = None
+    for _ in range(200_000):
+        solver.step(state, state, control, dt=dt)
+        x = state.soil_pos.numpy()
+        gap = np.linalg.norm(x[1] - x[0]) - 2 * R
+        if gap < 0 and t_start is None:
+            t_start = state.time_s
+        if t_start is not None and gap >= 0:
+            t_end = state.time_s
+            break
+    v = state.soil_vel.numpy()
+    return (v[1, 0] - v[0, 0]) / speed, t_end - t_start, soil
+
+
+@pytest.mark.parametrize("e", [0.3, 0.5, 0.8])
+def test_head_on_rebound_speed_ratio_is_the_restitution(e):
+    ratio, duration, soil = _head_on(e)
+    assert ratio == pytest.approx(e, rel=0.01)
+    # damping lengthens the contact (YADE's Hertz-Mindlin: +9-10 % at e = 0.5)
+    e_star, _ = effective_moduli(soil.material, soil.material)
+    assert duration > 1.02 * hertz_contact_time_s(soil.mass_kg[0] / 2, R / 2, e_star, 0.5)
+
+
+def test_undamped_impact_lasts_the_hertz_contact_time():
+    ratio, duration, soil = _head_on(1.0)
+    e_star, _ = effective_moduli(soil.material, soil.material)
+    assert ratio == pytest.approx(1.0, rel=1e-3)
+    assert duration == pytest.approx(hertz_contact_time_s(soil.mass_kg[0] / 2, R / 2, e_star, 0.5), rel=0.03)
+
+
+def test_restitution_inversion_differs_from_the_linear_formula():
+    # gamma for Hertz is not the linear spring-dashpot's 2 sqrt(5/6) |ln e| / sqrt(ln^2 e + pi^2): EDEM's form is ~16 % low at e = 0.5
+    edem = 2 * math.sqrt(5 / 6) * -math.log(0.5) / math.sqrt(math.log(0.5) ** 2 + math.pi**2)
+    assert damping_from_restitution(0.5) > 1.1 * edem
+    assert damping_from_restitution(1.0) == 0.0
+    assert damping_from_restitution(0.2) > damping_from_restitution(0.5) > damping_from_restitution(0.9)
+
+
+def _on_plane(theta_deg, mu, mu_r, v0=0.0, t_s=0.2, e=0.3, frames=10):
+    """A sphere on the ground, gravity tilted by theta: (times, x, vx, solver, state, soil)."""
+    th = math.radians(theta_deg)
+    soil = Soil(np.array([[0.0, 0.0, R]]), R, soil_body=ContactPair(restitution=e, friction=mu, rolling_friction=mu_r),
+                velocities_m_s=np.array([[v0, 0.0, 0.0]]))  # fmt: skip
+    model = _soil_model(soil, ground=True)
+    solver = Solver(model, gravity_m_s2=(G * math.sin(th), 0.0, -G * math.cos(th)))
+    state, control = model.state(), model.control()
+    state.soil_omega.assign(np.array([[0.0, v0 / R, 0.0]]))
+    dt = model.stable_time_step()
+    n = int(t_s / dt) // frames
+    t, x, v = [], [], []
+    for _ in range(frames):
+        solver.advance(state, control, dt, n)
+        t.append(state.time_s)
+        x.append(state.soil_pos.numpy()[0, 0])
+        v.append(state.soil_vel.numpy()[0, 0])
+    return np.array(t), np.array(x), np.array(v), solver, state, soil
+
+
+def test_sphere_rests_at_the_hertz_overlap_of_its_weight_and_the_ground_carries_it():
+    _, _, _, solver, state, soil = _on_plane(0.0, 0.5, 0.0, e=0.1)
+    e_star, _ = effective_moduli(soil.material, STEEL)
+    weight = soil.mass_kg[0] * G
+    overlap = (weight / (4.0 / 3.0 * e_star * math.sqrt(R))) ** (2.0 / 3.0)
+    assert R - state.soil_pos.numpy()[0, 2] == pytest.approx(overlap, rel=0.01)
+    meas = solver.measure(state, solver.model.control())
+    assert meas.soil["body_force_N"]["ground"][2] == pytest.approx(-weight, rel=0.01)
+
+
+def test_friction_and_rolling_resistance_hold_a_sphere_below_the_friction_angle():
+    _, x, _, _, _, _ = _on_plane(20.0, mu=0.5, mu_r=0.5)
+    assert np.ptp(x[2:]) < 1e-6 * R  # still (the elastic springs take up the load once)
+    assert abs(x[-1]) < 1e-3 * R
+
+
+def test_a_sphere_rolls_without_slipping_at_five_sevenths_g_sin_theta():
+    t, _, v, _, _, _ = _on_plane(35.0, mu=0.5, mu_r=0.0, t_s=0.1)
+    accel = np.polyfit(t[2:], v[2:], 1)[0]
+    assert accel == pytest.approx(5 / 7 * G * math.sin(math.radians(35.0)), rel=0.01)
+
+
+def test_above_the_friction_angle_a_sphere_slides_at_g_sin_minus_mu_cos():
+    # tan 35 deg = 0.70 > 7/2 mu: it slips at the contact (and spins up)
+    t, _, v, _, _, _ = _on_plane(35.0, mu=0.1, mu_r=0.0, t_s=0.1)
+    accel = np.polyfit(t[2:], v[2:], 1)[0]
+    th = math.radians(35.0)
+    assert accel == pytest.approx(G * (math.sin(th) - 0.1 * math.cos(th)), rel=0.01)
+
+
+def test_rolling_resistance_decelerates_a_rolling_sphere_as_the_epsd_model_says():
+    # a constant torque mu_r R m g while rolling: dv/dt = -(5/7) mu_r g
+    t, _, v, _, _, _ = _on_plane(0.0, mu=0.5, mu_r=0.05, v0=0.3, t_s=0.2)
+    accel = np.polyfit(t[2:], v[2:], 1)[0]
+    assert accel == pytest.approx(-5 / 7 * 0.05 * G, rel=0.02)
+
+
+def _cloud(n=300, seed=0, squeeze=0.97):
+    """A dense random cloud (overlapping) of n spheres, with random velocities and spins."""
+    rng = np.random.default_rng(seed)
+    side = int(round(n ** (1 / 3))) + 1
+    grid = np.stack(np.meshgrid(*[np.arange(side)] * 3, indexing="ij"), -1).reshape(-1, 3)[:n]
+    pos = grid * 2 * R * squeeze + rng.uniform(-0.05, 0.05, (n, 3)) * R
+    return pos, R * rng.uniform(0.9, 1.1, n), rng.normal(0, 0.05, (n, 3)), rng.normal(0, 20.0, (n, 3))
+
+
+def test_particle_contacts_balance_forces_and_moments():
+    pos, rad, vel, omega = _cloud()
+    pair = ContactPair(restitution=0.5, friction=0.5, rolling_friction=0.2, cohesion_J_m3=1e4)
+    model = _soil_model(Soil(pos, rad, soil_soil=pair, velocities_m_s=vel))
+    solver = Solver(model)
+    state, control = model.state(), model.control()
+    state.soil_omega.assign(omega)
+    solver.advance(state, control, model.stable_time_step(), 40)  # build up tangential and rolling histories
+    solver.measure(state, control)
+    f, t, x = state.soil_force.numpy(), state.soil_torque.numpy(), state.soil_pos.numpy()
+    scale = np.abs(f).max()
+    assert scale > 0
+    assert np.abs(f.sum(axis=0)).max() < 1e-9 * scale * len(f)
+    # angular momentum: the sum of x cross F plus the torques vanishes (each pair's moments cancel)
+    total = (np.cross(x, f) + t).sum(axis=0)
+    assert np.abs(total).max() < 1e-9 * scale * R * len(f)
+
+
+def test_lists_rebuilt_every_step_or_per_chunk_give_the_same_motion():
+    pos, rad, vel, _ = _cloud(n=200, squeeze=1.15)  # a loose cloud, falling onto the ground
+    pos[:, 2] += R
+    soil = Soil(pos, rad, soil_soil=ContactPair(friction=0.5, rolling_friction=0.1), velocities_m_s=vel)
+    results = []
+    for graph_steps in (50, 1):
+        model = _soil_model(soil, ground=True)
+        solver = Solver(model, gravity_m_s2=(0, 0, -G), graph_steps=graph_steps)
+        if graph_steps == 1:
+            solver.soil.skin_min_m = solver.soil.skin_max_m = 1e-9  # a list of the pairs touching now, rebuilt every step
+        state, control = model.state(), model.control()
+        solver.advance(state, control, model.stable_time_step(), 1500)
+        results.append((state.soil_pos.numpy(), solver.soil.rebuilds))
+    (a, rebuilt_a), (b, rebuilt_b) = results
+    assert rebuilt_b >= 1500 and rebuilt_a < 200
+    assert np.abs(a - b).max() < 1e-6 * R
+
+
+def test_same_inputs_give_bit_identical_soil_runs():
+    pos, rad, vel, _ = _cloud(n=120, squeeze=1.1)
+    soil = Soil(pos, rad, soil_soil=ContactPair(friction=0.5, rolling_friction=0.1), velocities_m_s=vel)
+    out = []
+    for _ in range(2):
+        model = _soil_model(soil, ground=True)
+        solver = Solver(model, gravity_m_s2=(0, 0, -G))
+        state, control = model.state(), model.control()
+        solver.advance(state, control, model.stable_time_step(), 400)
+        out.append((state.soil_pos.numpy().tobytes(), state.soil_omega.numpy().tobytes()))
+    assert out[0] == out[1]
+
+
+def test_a_particle_on_a_clamped_film_rests_on_it_and_the_clamps_carry_its_weight():
+    film = rectangle_film(0.012, 0.012, 1e-3)
+    x = film.node_pos_m
+    edge = np.flatnonzero((x[:, 0] < 1e-9) | (x[:, 0] > 0.012 - 1e-9) | (x[:, 1] < 1e-9) | (x[:, 1] > 0.012 - 1e-9))
+    mat = FilmMaterial()
+    r = 0.75e-3  # light enough to come to rest on the hammock in a few of its periods
+    soil = Soil(np.array([[0.006, 0.006, r + 2e-4]]), r, soil_film=ContactPair(restitution=0.2, friction=0.4))
+    model = _soil_model(soil, film=film, material=mat, law=ElasticBond(stiffness_N_m=43.3, compression=True), clamp=edge)
+    solver = Solver(model, gravity_m_s2=(0, 0, -G), damping=0.3, soil_damping=0.3)  # damped to come to rest (Cundall damping above ~0.5 holds a 1 % imbalance)
+    state, control = model.state(), model.control()
+    dt = model.stable_time_step()
+    solver.advance(state, control, dt, 60_000)
+    meas = solver.measure(state, control)
+    weight = (soil.mass_kg[0] + model.total_mass_kg) * G  # the clamps carry their own nodes' weight too
+    assert meas.clamp_force_N["edge"][2] == pytest.approx(weight, rel=0.01)
+    assert meas.soil["max_film_overlap_ratio"] < 0.1
+    assert meas.soil["kinetic_energy_J"] < 1e-9
+    # the particle is above the film surface under it
+    xs = state.soil_pos.numpy()[0]
+    assert xs[2] > state.node_pos.numpy()[:, 2].min()
+
+
+def test_bad_soil_input_is_refused_naming_the_parameter():
+    with pytest.raises(InputError, match="radii_m"):
+        Soil(np.zeros((2, 3)), -1.0)
+    with pytest.raises(InputError, match="restitution"):
+        ContactPair(restitution=0.0)
+    with pytest.raises(InputError, match="poisson_ratio"):
+        SoilMaterial(poisson_ratio=0.5)
+    with pytest.raises(InputError, match="positions_m"):
+        Soil(np.zeros((0, 3)), R)
+    with pytest.raises(InputError, match="youngs_modulus_Pa"):
+        ElasticSolid(0.0, 0.3)
