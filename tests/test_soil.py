@@ -228,3 +228,25 @@ def test_bad_soil_input_is_refused_naming_the_parameter():
         Soil(np.zeros((0, 3)), R)
     with pytest.raises(InputError, match="youngs_modulus_Pa"):
         ElasticSolid(0.0, 0.3)
+
+
+def test_rolling_resistance_between_particles_acts_like_on_a_plane():
+    # a sphere rolling on a fixed, very large sphere (a curved floor, R* = r R / (r + R)): the pair branch of the law
+    big = 100.0
+    soil = Soil(np.array([[0.0, 0.0, -big], [0.0, 0.0, R - 1e-7]]), np.array([big, R]), fixed=np.array([True, False]),
+                soil_soil=ContactPair(restitution=0.3, friction=0.5, rolling_friction=0.05),
+                velocities_m_s=np.array([[0.0, 0.0, 0.0], [0.3, 0.0, 0.0]]))  # fmt: skip
+    model = _soil_model(soil)
+    solver = Solver(model, gravity_m_s2=(0.0, 0.0, -G))
+    state, control = model.state(), model.control()
+    state.soil_omega.assign(np.array([[0.0, 0.0, 0.0], [0.0, 0.3 / R, 0.0]]))
+    dt = model.stable_time_step()
+    t, v = [], []
+    for _ in range(10):
+        solver.advance(state, control, dt, int(0.1 / dt) // 10)
+        t.append(state.time_s)
+        v.append(state.soil_vel.numpy()[1, 0])
+    r_eff = R * big / (R + big)
+    # over 25 mm of a 100 m sphere the slope is 2.5e-4 rad: flat enough
+    accel = np.polyfit(t[2:], v[2:], 1)[0]
+    assert accel == pytest.approx(-5 / 7 * 0.05 * G * r_eff / R, rel=0.02)
