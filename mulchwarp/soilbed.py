@@ -1,0 +1,270 @@
+"""Soil beds: rain particles into a box, let them settle under gravity, measure, save and load.
+
+::
+
+    bed = pour_bed(BedSpec(length_m=0.06, width_m=0.04, depth_m=0.02))
+    bed.save("bed.npz")             # positions, radii, box, parameters and the measured packing
+    bed = load_bed("bed.npz")
+    soil = bed.soil()               # a mulchwarp.soil.Soil at rest, for ModelBuilder.add_soil
+
+The box is a floor at z = 0 and four walls (planes) around [0, L] x [0, W]. Particles
+start on a jittered lattice above the floor (a loose cloud, 2.3 radii apart) and fall
+under gravity until the kinetic energy per particle is below ``settle_energy_ratio`` of
+m g r (or ``settle_time_s`` runs out). Porosity is measured in the bed's core: away from
+the walls and the floor by two largest radii, below the surface by three, as the volume
+fraction outside every sphere (Monte Carlo over 200k points, +-0.2 %).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError, require_finite_positive, require_range
+from .soil import ContactPair, Soil, SoilMaterial
+
+GRAVITY_M_S2 = 9.81
+
+
+@dataclasses.dataclass(frozen=True)
+class BedSpec:
+    """A bin of soil to pour (SI).
+
+    Attributes:
+        length_m, width_m: the box's inside [0, L] x [0, W] [m].
+        depth_m: the settled depth aimed at [m] (the particle count follows from a packing of 0.58).
+        radius_m: mean particle radius [m]; radius_spread: radii uniform in radius_m (1 +- spread).
+        material, soil_soil, soil_body: particle material and contact pairs (see mulchwarp.soil).
+        seed: random seed of the radii and the starting jitter.
+        settle_time_s: most simulated time to settle [s]; settle_energy_ratio: settled when the mean
+            kinetic energy per particle is below this times m g r (1e-4: a mean speed of ~1 mm/s for
+            1.5 mm grains).
+        count: particle count (0: from depth_m).
+    """
+
+    length_m: float = 0.06
+    width_m: float = 0.04
+    depth_m: float = 0.02
+    radius_m: float = 1.5e-3
+    radius_spread: float = 0.1
+    material: SoilMaterial = SoilMaterial()
+    soil_soil: ContactPair = ContactPair(restitution=0.5, friction=0.5, rolling_friction=0.1)
+    soil_body: ContactPair = ContactPair(restitution=0.5, friction=0.5, rolling_friction=0.1)
+    seed: int = 0
+    settle_time_s: float = 1.0
+    settle_energy_ratio: float = 1e-4
+    count: int = 0
+
+    def __post_init__(self):
+        for name in ("length_m", "width_m", "depth_m", "radius_m", "settle_time_s", "settle_energy_ratio"):
+            require_finite_positive(name, getattr(self, name), "m" if name.endswith("_m") else "")
+        require_range("radius_spread", self.radius_spread, 0.0, 0.5, hi_open=True)
+        if min(self.length_m, self.width_m) < 4.0 * self.radius_m:
+            raise InputError(f"the box ({self.length_m:g} x {self.width_m:g} m) must be at least 4 radii ({4 * self.radius_m:g} m) wide")
+        if int(self.count) < 0:
+            raise InputError(f"count must be >= 0 (0: from depth_m), got {self.count}")
+
+    def particle_count(self) -> int:
+        if self.count:
+            return int(self.count)
+        mean_volume = 4.0 / 3.0 * math.pi * self.radius_m**3 * (1.0 + self.radius_spread**2)  # E[r^3] for uniform radii
+        return max(1, int(round(0.58 * self.length_m * self.width_m * self.depth_m / mean_volume)))
+
+
+def box_walls(builder, length_m: float, width_m: float, friction: float = 0.5, sides=("x0", "x1", "y0", "y1")) -> None:
+    """Add the floor z = 0 and the walls of the box [0, L] x [0, W] to a ModelBuilder, as planes."""
+    from .bodies import plane
+
+    builder.add_ground(0.0, friction=friction, name="floor")
+    walls = {"x0": ((0, 0, 0), (1, 0, 0)), "x1": ((length_m, 0, 0), (-1, 0, 0)), "y0": ((0, 0, 0), (0, 1, 0)),
+             "y1": ((0, width_m, 0), (0, -1, 0))}  # fmt: skip
+    for name in sides:
+        point, normal = walls[name]
+        builder.add_body(f"wall_{name}", plane(point, normal), friction=friction)
+
+
+def starting_cloud(spec: BedSpec, count: int | None = None, z0_m: float = 0.0, rng=None) -> tuple:
+    """(positions, radii) of ``count`` particles on a jittered lattice filling the box upwards from z0_m."""
+    rng = rng if rng is not None else np.random.default_rng(spec.seed)
+    n = spec.particle_count() if count is None else int(count)
+    r_max = spec.radius_m * (1.0 + spec.radius_spread)
+    a = 2.3 * r_max
+    nx, ny = max(1, int((spec.length_m - 2 * r_max) // a) + 1), max(1, int((spec.width_m - 2 * r_max) // a) + 1)
+    nz = int(math.ceil(n / (nx * ny)))
+    i, j, k = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
+    order = np.argsort(k.ravel(), kind="stable")  # fill from the bottom up
+    grid = np.stack([i.ravel(), j.ravel(), k.ravel()], axis=1)[order][:n].astype(float)
+    span_x = (nx - 1) * a
+    span_y = (ny - 1) * a
+    pos = np.empty((n, 3))
+    pos[:, 0] = 0.5 * (spec.length_m - span_x) + grid[:, 0] * a
+    pos[:, 1] = 0.5 * (spec.width_m - span_y) + grid[:, 1] * a
+    pos[:, 2] = z0_m + r_max + grid[:, 2] * a
+    jitter = 0.1 * (a - 2 * r_max)
+    pos += rng.uniform(-jitter, jitter, pos.shape)
+    radii = spec.radius_m * rng.uniform(1.0 - spec.radius_spread, 1.0 + spec.radius_spread, n)
+    return pos, radii
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SoilBed:
+    """A settled bed: particle positions and radii [m], the box, the spec and the measured packing."""
+
+    positions_m: np.ndarray
+    radii_m: np.ndarray
+    spec: BedSpec
+    stats: dict
+
+    def soil(self, **overrides) -> Soil:
+        """The bed as a :class:`mulchwarp.soil.Soil` at rest (``overrides``: other Soil fields, e.g. soil_film)."""
+        kw = dict(material=self.spec.material, soil_soil=self.spec.soil_soil, soil_body=self.spec.soil_body)
+        kw.update(overrides)
+        return Soil(self.positions_m, self.radii_m, **kw)
+
+    @property
+    def surface_height_m(self) -> float:
+        return float(self.stats["surface_height_m"])
+
+    def save(self, path) -> Path:
+        """Write the bed to ``path`` (.npz: arrays, and the spec and stats as JSON), atomically."""
+        import io
+
+        from .jsonio import atomic_write_bytes
+
+        path = Path(path)
+        buf = io.BytesIO()
+        meta = {"spec": _spec_to_dict(self.spec), "stats": self.stats, "format": "mulchwarp soil bed 1"}
+        np.savez(buf, positions_m=self.positions_m, radii_m=self.radii_m, meta=np.array(json.dumps(meta)))
+        atomic_write_bytes(path, buf.getvalue())
+        return path
+
+
+def _spec_to_dict(spec: BedSpec) -> dict:
+    return dataclasses.asdict(spec)
+
+
+def _spec_from_dict(d: dict) -> BedSpec:
+    d = dict(d)
+    d["material"] = SoilMaterial(**d["material"])
+    d["soil_soil"] = ContactPair(**d["soil_soil"])
+    d["soil_body"] = ContactPair(**d["soil_body"])
+    return BedSpec(**d)
+
+
+def load_bed(path) -> SoilBed:
+    """Read a bed written by :meth:`SoilBed.save`."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"soil bed file {str(path)!r} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            pos, radii = z["positions_m"], z["radii_m"]
+    except (OSError, ValueError, KeyError) as exc:
+        raise InputError(f"soil bed file {path}: not a mulchwarp bed ({type(exc).__name__}: {exc})") from None
+    if meta.get("format") != "mulchwarp soil bed 1":
+        raise InputError(f"soil bed file {path}: unknown format {meta.get('format')!r}")
+    return SoilBed(pos, radii, _spec_from_dict(meta["spec"]), meta["stats"])
+
+
+def surface_height(positions_m: np.ndarray, radii_m: np.ndarray, length_m: float, width_m: float) -> float:
+    """Mean height of the bed's top [m]: over columns two mean diameters wide, the highest particle top, averaged."""
+    cell = 4.0 * float(np.mean(radii_m))
+    ix = np.clip((positions_m[:, 0] / cell).astype(int), 0, max(0, int(length_m / cell) - 1))
+    iy = np.clip((positions_m[:, 1] / cell).astype(int), 0, max(0, int(width_m / cell) - 1))
+    key = ix * 100000 + iy
+    top = {}
+    for k, z in zip(key, positions_m[:, 2] + radii_m):
+        top[k] = max(top.get(k, -np.inf), z)
+    return float(np.mean(list(top.values())))
+
+
+def porosity(positions_m: np.ndarray, radii_m: np.ndarray, lo, hi, samples: int = 200_000, seed: int = 0) -> float:
+    """Volume fraction of the box [lo, hi] outside every sphere (Monte Carlo, ``samples`` points)."""
+    from scipy.spatial import cKDTree
+
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    if np.any(hi <= lo):
+        raise InputError(f"the measuring box is empty: lo {lo.tolist()}, hi {hi.tolist()} (the bed is too small or too shallow)")
+    pts = np.random.default_rng(seed).uniform(lo, hi, (samples, 3))
+    tree = cKDTree(positions_m)
+    k = min(8, len(positions_m))
+    dist, idx = tree.query(pts, k=k)
+    dist, idx = dist.reshape(samples, k), idx.reshape(samples, k)
+    inside = (dist < radii_m[idx]).any(axis=1)
+    return float(1.0 - inside.mean())
+
+
+def measure_bed(positions_m: np.ndarray, radii_m: np.ndarray, spec: BedSpec) -> dict:
+    """Surface height [m], porosity and bulk density [kg/m^3] of the bed's core (see the module doc)."""
+    h = surface_height(positions_m, radii_m, spec.length_m, spec.width_m)
+    margin = 2.0 * float(radii_m.max())
+    lo = (margin, margin, margin)
+    hi = (spec.length_m - margin, spec.width_m - margin, h - 1.5 * margin)
+    phi = porosity(positions_m, radii_m, lo, hi)
+    return {
+        "particles": int(len(radii_m)),
+        "surface_height_m": h,
+        "porosity": phi,
+        "solid_fraction": 1.0 - phi,
+        "bulk_density_kg_m3": spec.material.density_kg_m3 * (1.0 - phi),
+        "core_box_m": [list(lo), list(hi)],
+    }
+
+
+def settle(model, solver, state, control, spec: BedSpec, progress=None, what: str = "settling") -> dict:
+    """Step until the mean kinetic energy per particle is below spec.settle_energy_ratio m g r, or settle_time_s."""
+    soil = model.soil
+    dt = 0.9 * model.stable_time_step()
+    scale = float(np.mean(soil.mass_np) * GRAVITY_M_S2 * np.mean(soil.radius_np))
+    chunk = max(1, int(round(0.005 / dt)))  # check every 5 ms of simulated time
+    t0 = time.perf_counter()
+    steps0 = state.step_count
+    ratio = math.inf
+    while state.time_s < spec.settle_time_s:
+        solver.advance(state, control, dt, chunk)
+        meas = solver.measure(state, control)
+        ratio = meas.soil["kinetic_energy_J"] / soil.count / scale
+        if progress is not None:
+            progress(what, state.time_s, spec.settle_time_s, ratio)
+        if ratio < spec.settle_energy_ratio and state.time_s > 0.02:
+            break
+    return {"settle_time_s": state.time_s, "settle_steps": state.step_count - steps0, "settle_wall_s": time.perf_counter() - t0,
+            "kinetic_ratio": ratio, "settled": bool(ratio < spec.settle_energy_ratio), "dt_s": dt}  # fmt: skip
+
+
+def print_progress(what: str, t_s: float, t_max_s: float, ratio: float) -> None:
+    """A progress line (works when output is not a terminal)."""
+    import sys
+
+    print(f"{what}: t = {t_s * 1e3:7.1f} ms of at most {t_max_s * 1e3:.0f} ms, kinetic energy / (m g r) = {ratio:.3g}", file=sys.stderr, flush=True)
+
+
+def pour_bed(spec: BedSpec | None = None, device=None, progress=None) -> SoilBed:
+    """Rain ``spec``'s particles into its box, settle them and measure the bed (see the module doc)."""
+    from .model import ModelBuilder
+    from .solver import Solver
+
+    spec = spec or BedSpec()
+    pos, radii = starting_cloud(spec)
+    soil = Soil(pos, radii, spec.material, soil_soil=spec.soil_soil, soil_body=spec.soil_body)
+    builder = ModelBuilder(None)
+    builder.add_soil(soil)
+    box_walls(builder, spec.length_m, spec.width_m, friction=spec.soil_body.friction)
+    model = builder.finalize(device)
+    solver = Solver(model, gravity_m_s2=(0.0, 0.0, -GRAVITY_M_S2))
+    state, control = model.state(), model.control()
+    info = settle(model, solver, state, control, spec, progress)
+    x = state.soil_pos.numpy()
+    inside = (x[:, 0] > 0) & (x[:, 0] < spec.length_m) & (x[:, 1] > 0) & (x[:, 1] < spec.width_m) & (x[:, 2] > 0)
+    if not inside.all():
+        raise RuntimeError(f"{int((~inside).sum())} particles left the box while settling (time step too long?)")
+    stats = measure_bed(x, radii, spec)
+    stats.update(info)
+    stats["max_overlap_ratio"] = float(solver.measure(state, control).soil["max_pair_overlap_ratio"])
+    return SoilBed(x, radii, spec, stats)
