@@ -198,6 +198,8 @@ def build_neighbours(
                 n += 1
     for k in range(n, slots):
         nbr[i * slots + k] = -1
+        hist_t[i * slots + k] = wp.vec3d(wp.float64(0.0), wp.float64(0.0), wp.float64(0.0))
+        hist_r[i * slots + k] = wp.vec3d(wp.float64(0.0), wp.float64(0.0), wp.float64(0.0))
     count[i] = n
 
 

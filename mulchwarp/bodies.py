@@ -406,11 +406,14 @@ class BodyContact:
         near[self._bond_nodes_np[bonds].ravel()] = True  # every node a listed bond or facet may push
         near[self._facet_nodes_np[facets].ravel()] = True
         nodes = np.flatnonzero(near)
-        leaving = np.setdiff1d(self._listed_nodes, nodes, assume_unique=True) if self._listed_nodes is not None else ()
-        if len(leaving):  # nodes leaving the list keep no stale contact (it would also switch off their damping)
-            cb, imp = state.node_contact_body.numpy().copy(), state.node_contact_impulse.numpy().copy()
-            cb[leaving] = -1
-            imp[leaving] = 0.0
+        # nodes off the list keep no stale contact (it would also switch off their damping); decided from the state
+        # alone, so a run resumed from a checkpoint lists and resets exactly as the run that never stopped
+        cb = state.node_contact_body.numpy()
+        off = ~near
+        if np.any(cb[off] >= 0):
+            cb, imp = cb.copy(), state.node_contact_impulse.numpy().copy()
+            cb[off] = -1
+            imp[off] = 0.0
             state.node_contact_body.assign(cb)
             state.node_contact_impulse.assign(imp)
         self._listed_nodes = nodes

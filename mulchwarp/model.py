@@ -371,6 +371,7 @@ class State:
 
     def __init__(self, model: Model):
         d = model.device
+        self._model = model
         self.node_pos = wp.clone(model.node_rest_pos)
         self.node_vel = wp.zeros(model.node_count, dtype=wp.vec3d, device=d)
         self.node_force = wp.zeros(model.node_count, dtype=wp.vec3d, device=d)

@@ -64,3 +64,63 @@ def test_bad_bed_input_is_refused():
         BedSpec(length_m=0.004)
     with pytest.raises(InputError, match="does not exist"):
         load_bed("/nonexistent/bed.npz")
+
+
+def _scene():
+    """Film on the ground, a few particles falling on it, a sphere body moving through: every kind of state."""
+    from mulchwarp import FilmMaterial, rectangle_film
+    from mulchwarp.bodies import Motion, sphere
+    from mulchwarp.laws import ElasticBond
+    from mulchwarp.soil import Soil
+
+    film = rectangle_film(0.01, 0.01, 1e-3)
+    film = type(film)(film.node_pos_m + [0, 0, 5e-6], film.facet_nodes, film.bond_nodes, film.facet_bonds, film.topology, film.spacing_m)
+    rng = np.random.default_rng(3)
+    pos = np.stack([rng.uniform(0.002, 0.008, 12), rng.uniform(0.002, 0.008, 12), 0.002 + 0.0035 * np.arange(12)], axis=1)
+    soil = Soil(pos, 1.5e-3, soil_soil=ContactPair(friction=0.5, rolling_friction=0.1), velocities_m_s=rng.normal(0, 0.05, (12, 3)))
+    b = ModelBuilder(film, FilmMaterial(), ElasticBond(stiffness_N_m=43.3, break_force_N=0.05))
+    b.add_soil(soil)
+    b.add_ground(0.0)
+    b.add_body("ball", sphere(2e-3, (0.005, -0.003, 0.0025)), Motion(velocity_m_s=(0.0, 0.2, 0.0), pivot_m=(0.005, -0.003, 0.0025)))
+    model = b.finalize("cpu")
+    return model, Solver(model, gravity_m_s2=(0, 0, -9.81), damping=0.1)
+
+
+def test_a_run_resumed_from_a_checkpoint_is_bit_identical(tmp_path):
+    from mulchwarp.checkpoint import load_checkpoint, save_checkpoint
+
+    model, solver = _scene()
+    state, control = model.state(), model.control()
+    dt = 0.9 * model.stable_time_step()
+    for _ in range(4):
+        solver.advance(state, control, dt, 250)
+    assert solver.soil.rebuilds > 1
+
+    model2, solver2 = _scene()
+    s2, c2 = model2.state(), model2.control()
+    for _ in range(2):
+        solver2.advance(s2, c2, dt, 250)
+    save_checkpoint(tmp_path / "run.ckpt.npz", s2, c2)
+    del model2, solver2, s2, c2
+    model3, solver3 = _scene()
+    s3, c3 = load_checkpoint(tmp_path / "run.ckpt.npz", model3)
+    for _ in range(2):
+        solver3.advance(s3, c3, dt, 250)
+    a, b = state.arrays(), s3.arrays()
+    assert set(a) == set(b)
+    different = [k for k in a if a[k].numpy().tobytes() != b[k].numpy().tobytes()]
+    assert not different
+    # the run did something: particles moved, the ball too
+    assert np.abs(state.soil_pos.numpy() - model.soil.soil.positions_m).max() > 1e-4
+    assert state.body_pivot.numpy()[1, 1] - (-0.003) == pytest.approx(0.2 * state.time_s, rel=1e-6)
+
+
+def test_a_checkpoint_of_another_model_is_refused(tmp_path):
+    from mulchwarp.checkpoint import load_checkpoint, save_checkpoint
+
+    model, _ = _scene()
+    path = save_checkpoint(tmp_path / "a.npz", model.state(), model.control())
+    builder = ModelBuilder(None)
+    builder.add_soil(pour_bed.__globals__["Soil"](np.zeros((3, 3)) + np.arange(3)[:, None] * 0.01, 1e-3))
+    with pytest.raises(InputError, match="another model"):
+        load_checkpoint(path, builder.finalize("cpu"))

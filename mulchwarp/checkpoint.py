@@ -1,0 +1,99 @@
+"""Checkpoints: the whole simulation state (film, soil, bodies, contact histories, lists) in one file.
+
+::
+
+    save_checkpoint("run.ckpt.npz", state, control)
+    state, control = load_checkpoint("run.ckpt.npz", model)   # the same model (same inputs)
+    solver.advance(state, control, dt, n)                      # continues as if it never stopped
+
+Every Warp array of the State is written (node positions and velocities, failure masks, the
+bond law's state, body poses and impulse sums, the soil's particles, its Verlet lists with
+their contact histories, and where the lists were built), with the Control's drive
+velocities. A run resumed from a checkpoint taken between two ``advance`` calls is bit for
+bit the run that never stopped (on CPU), when it makes the same ``advance`` calls after it:
+host-side lists are rebuilt from the state alone. The file is written atomically; loading
+checks that it belongs to a model of the same sizes.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from .errors import InputError
+from .jsonio import atomic_write_bytes
+
+FORMAT = "mulchwarp checkpoint 1"
+
+
+def _sizes(model) -> dict:
+    return {"nodes": model.node_count, "bonds": model.bond_count, "bodies": len(model.body_names),
+            "particles": model.soil.count if model.soil is not None else 0, "law": model.bond_law.name}  # fmt: skip
+
+
+def save_checkpoint(path, state, control=None, metadata: dict | None = None) -> Path:
+    """Write ``state`` (and ``control``'s drive velocities) to ``path`` (.npz), atomically."""
+    path = Path(path)
+    arrays, dtypes = {}, {}
+    for name, arr in state.arrays().items():
+        arrays[f"state/{name}"] = arr.numpy()
+        dtypes[name] = _dtype_name(arr.dtype)
+    host = {k: v for k, v in vars(state).items() if k.startswith("_") and isinstance(v, float)}  # measure clocks
+    ctrl = {}
+    if control is not None:
+        ctrl = {"clamp_velocity_m_s": {k: np.asarray(v).tolist() for k, v in control.clamp_velocity_m_s.items()},
+                "body_velocity_m_s": {k: np.asarray(v).tolist() for k, v in control.body_velocity_m_s.items()},
+                "body_angular_velocity_rad_s": {k: np.asarray(v).tolist() for k, v in control.body_angular_velocity_rad_s.items()}}  # fmt: skip
+    meta = {"format": FORMAT, "sizes": _sizes(state._model), "dtypes": dtypes, "host": host, "control": ctrl,
+            "metadata": metadata or {}}  # fmt: skip
+    buf = io.BytesIO()
+    np.savez(buf, meta=np.array(json.dumps(meta)), **arrays)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
+_DTYPES = {"vec3d": wp.vec3d, "float64": wp.float64, "int32": wp.int32, "int64": wp.int64, "mat33d": wp.mat33d, "vec2i": wp.vec2i,
+           "vec3i": wp.vec3i, "float32": wp.float32, "vec3": wp.vec3}  # fmt: skip
+
+
+def _dtype_name(dtype) -> str:
+    for name, t in _DTYPES.items():
+        if dtype is t:
+            return name
+    raise InputError(f"checkpoint: state array dtype {dtype} is not supported")
+
+
+def load_checkpoint(path, model) -> tuple:
+    """(State, Control) of ``model`` from a checkpoint written by :func:`save_checkpoint`."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"checkpoint file {str(path)!r} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            data = {k[len("state/"):]: z[k] for k in z.files if k.startswith("state/")}
+    except (OSError, ValueError, KeyError) as exc:
+        raise InputError(f"checkpoint file {path}: not a mulchwarp checkpoint ({type(exc).__name__}: {exc})") from None
+    if meta.get("format") != FORMAT:
+        raise InputError(f"checkpoint file {path}: unknown format {meta.get('format')!r}")
+    if meta["sizes"] != _sizes(model):
+        raise InputError(f"checkpoint file {path} belongs to another model: it has {meta['sizes']}, this model {_sizes(model)}")
+    state = model.state()
+    names = set(state.arrays())
+    if set(data) != names:
+        raise InputError(f"checkpoint file {path}: its arrays {sorted(set(data) ^ names)} do not match this model's state")
+    for name, values in data.items():
+        setattr(state, name, wp.array(values, dtype=_DTYPES[meta["dtypes"][name]], device=model.device))
+    for k, v in meta.get("host", {}).items():
+        setattr(state, k, float(v))
+    control = model.control()
+    ctrl = meta.get("control") or {}
+    for name, v in ctrl.get("clamp_velocity_m_s", {}).items():
+        control.set_clamp_velocity(name, v)
+    for name, v in ctrl.get("body_velocity_m_s", {}).items():
+        control.set_body_motion(name, velocity_m_s=v, angular_velocity_rad_s=ctrl["body_angular_velocity_rad_s"][name])
+    return state, control
