@@ -102,6 +102,22 @@ def to_body(x: wp.vec3d, pivot: wp.vec3d, rotation: wp.mat33d, pivot0: wp.vec3d)
 
 
 @wp.func
+def outside_box(y: wp.vec3d, half: wp.vec3d, margin: wp.float64) -> wp.bool:
+    """Whether a point y (body frame, relative to the box's centre) is farther than margin outside the box of half sizes half."""
+    return wp.abs(y[0]) > half[0] + margin or wp.abs(y[1]) > half[1] + margin or wp.abs(y[2]) > half[2] + margin
+
+
+@wp.func
+def segment_outside_box(yi: wp.vec3d, yj: wp.vec3d, half: wp.vec3d, margin: wp.float64) -> wp.bool:
+    """Whether a segment (body frame, relative to the box's centre) lies wholly beyond one face of the box grown by margin."""
+    for k in range(3):
+        h = half[k] + margin
+        if (yi[k] > h and yj[k] > h) or (yi[k] < -h and yj[k] < -h):
+            return True
+    return False
+
+
+@wp.func
 def contact_geometry(
     kind: wp.int32,
     watertight_reach: wp.float64,
@@ -288,6 +304,7 @@ def node_body_contact(
     body_pivot0: wp.array(dtype=wp.vec3d),
     body_center0: wp.array(dtype=wp.vec3d),
     body_bound_radius: wp.array(dtype=wp.float64),
+    body_half_extent: wp.array(dtype=wp.vec3d),
     body_friction: wp.array(dtype=wp.float64),
     dt: wp.float64,
     # control
@@ -330,6 +347,8 @@ def node_body_contact(
         if body_kind[b] != BODY_PLANE:  # far from the body's bounding sphere: no contact, no mesh query
             centre = body_pivot[b] + body_rotation[b] * (body_center0[b] - body_pivot0[b])
             if wp.length(x - centre) > body_bound_radius[b] + r + wp.length(v) * dt:
+                continue
+            if outside_box(to_body(x, body_pivot[b], body_rotation[b], body_pivot0[b]) - body_center0[b], body_half_extent[b], r + wp.length(v) * dt):
                 continue
         g = contact_geometry(body_kind[b], body_watertight_reach[b], body_mesh[b], body_plane_normal[b], body_sphere_radius[b],
                              body_center0[b], body_pivot[b], body_rotation[b],
@@ -721,6 +740,7 @@ def bond_body_contact(
     body_pivot0: wp.array(dtype=wp.vec3d),
     body_center0: wp.array(dtype=wp.vec3d),
     body_bound_radius: wp.array(dtype=wp.float64),
+    body_half_extent: wp.array(dtype=wp.vec3d),
     dt: wp.float64,
     # control
     body_velocity: wp.array(dtype=wp.vec3d),
@@ -772,6 +792,9 @@ def bond_body_contact(
             continue
         centre = body_pivot[b] + body_rotation[b] * (body_center0[b] - body_pivot0[b])
         if segment_point_distance(centre, xi, xj) > body_bound_radius[b] + contact_radius:
+            continue
+        if segment_outside_box(to_body(xi, body_pivot[b], body_rotation[b], body_pivot0[b]) - body_center0[b],
+                               to_body(xj, body_pivot[b], body_rotation[b], body_pivot0[b]) - body_center0[b], body_half_extent[b], contact_radius):
             continue
         if body_kind[b] == BODY_SPHERE:  # exact: the segment's closest point to the centre, pushed radially
             covered = wp.bool(False)  # an intact facet on this bond: sphere_facet_contact tests its edges
@@ -865,6 +888,7 @@ def node_body_penetration(
     body_pivot0: wp.array(dtype=wp.vec3d),
     body_center0: wp.array(dtype=wp.vec3d),
     body_bound_radius: wp.array(dtype=wp.float64),
+    body_half_extent: wp.array(dtype=wp.vec3d),
     dt: wp.float64,
     # state
     body_pivot: wp.array(dtype=wp.vec3d),
@@ -886,6 +910,9 @@ def node_body_penetration(
         if body_kind[b] != BODY_PLANE:
             centre = body_pivot[b] + body_rotation[b] * (body_center0[b] - body_pivot0[b])
             if wp.length(x - centre) > body_bound_radius[b] + contact_radius + wp.length(x - x_prev):
+                continue
+            if outside_box(to_body(x, body_pivot[b], body_rotation[b], body_pivot0[b]) - body_center0[b], body_half_extent[b],
+                           contact_radius + wp.length(x - x_prev)):
                 continue
         g = contact_geometry(body_kind[b], body_watertight_reach[b], body_mesh[b], body_plane_normal[b], body_sphere_radius[b],
                              body_center0[b], body_pivot[b], body_rotation[b],

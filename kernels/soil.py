@@ -33,7 +33,7 @@ Units: positions [m], velocities [m/s], angular velocities [rad/s], forces [N], 
 
 import warp as wp
 
-from .contact import closest_on_triangle, contact_geometry, facet_intact
+from .contact import closest_on_triangle, contact_geometry, facet_intact, outside_box, to_body
 from .nodes import cundall_damped
 
 wp.set_module_options({"enable_backward": False})
@@ -64,6 +64,7 @@ class Bodies:
     pivot0: wp.array(dtype=wp.vec3d)
     center0: wp.array(dtype=wp.vec3d)
     bound_radius: wp.array(dtype=wp.float64)
+    half_extent: wp.array(dtype=wp.vec3d)
     velocity: wp.array(dtype=wp.vec3d)
     omega: wp.array(dtype=wp.vec3d)
     pivot: wp.array(dtype=wp.vec3d)
@@ -294,7 +295,8 @@ def soil_forces(
     nodes (added to node_force) and on bodies (impulses added), updated histories (mode != 0).
 
     ``stats``: [0] largest overlap / radius against a body, [1] against the film, [2] between
-    particles, [3] elastic energy of the normal springs [J] (mode 0 only), all since last reset.
+    particles, since the last reset; in mode 0 only: [3] elastic energy of the normal springs [J],
+    [4:7] the soil's total force on the film [N], [7] the sum of the normal forces on the film [N].
     """
     i = wp.tid()
     zero = wp.float64(0.0)
@@ -338,6 +340,13 @@ def soil_forces(
             hist_r_out[s] = z3
     # bodies (kinematic)
     for b in range(bodies.count):
+        if bodies.kind[b] != 1:  # not a plane: skip bodies whose box is out of reach (no mesh query)
+            yb = to_body(xi, bodies.pivot[b], bodies.rotation[b], bodies.pivot0[b]) - bodies.center0[b]
+            if outside_box(yb, bodies.half_extent[b], ri + wp.length(vi) * dt):
+                if mode != 0:
+                    body_hist_t_out[i, b] = z3
+                    body_hist_r_out[i, b] = z3
+                continue
         g = contact_geometry(bodies.kind[b], bodies.watertight_reach[b], bodies.mesh[b], bodies.plane_normal[b],
                              bodies.sphere_radius[b], bodies.center0[b], bodies.pivot[b], bodies.rotation[b], bodies.pivot_prev[b],
                              bodies.rotation_prev[b], bodies.pivot0[b], xi, xi - vi * dt, ri)  # fmt: skip
@@ -405,6 +414,10 @@ def soil_forces(
             wp.atomic_max(stats, 1, overlap_f / ri)
             for c3 in range(3):
                 wp.atomic_add(node_force, tri[c3], fc * (-best_w[c3]))
+            if mode == 0:
+                for c3 in range(3):
+                    wp.atomic_add(stats, 4 + c3, -fc[c3])
+                wp.atomic_add(stats, 7, wp.abs(wp.dot(fc, n)))
             if mode != 0:
                 film_hist_t_out[i] = ht
                 film_hist_r_out[i] = hr

@@ -214,6 +214,10 @@ class BodySet:
         self.center0_np = np.array(centres, dtype=np.float64).reshape(-1, 3)
         self.bound_radius_np = np.array(radii, dtype=np.float64)
         self.center0 = wp.array(self.center0_np, dtype=wp.vec3d, device=d)
+        # half sizes of each body's box about center0 in its own frame (a sphere: its radius; a plane: unused)
+        halves = [0.5 * np.ptp(np.asarray(b.shape.mesh.vertices), axis=0) if b.shape.kind == MESH else np.full(3, float(b.shape.radius_m))
+                  for b in bodies]  # fmt: skip
+        self.half_extent = wp.array(np.array(halves, dtype=np.float64).reshape(-1, 3), dtype=wp.vec3d, device=d)
         self.bound_radius = wp.array(self.bound_radius_np, dtype=wp.float64, device=d)
         self.has_mesh = any(b.shape.kind in (MESH, SPHERE) for b in bodies)  # bodies the bonds' capsules are tested against
         self.sphere_radius = wp.array([float(b.shape.radius_m) for b in bodies], dtype=wp.float64, device=d)
@@ -371,6 +375,14 @@ class BodyContact:
         self._facet_nodes_np = np.asarray(film.facet_nodes)
         self._max_bond_m = float(model.bond_initial_length_np.max()) if model.bond_count else 0.0
         self._all_nodes_active = any(b.shape.kind == PLANE for b in bs.bodies)
+        # each mesh body's box in its own frame (8 corners), for the candidate lists
+        self._box_corners = []
+        for b in bs.bodies:
+            if b.shape.mesh is None:
+                self._box_corners.append(None)
+                continue
+            lo, hi = np.asarray(b.shape.mesh.vertices).min(axis=0), np.asarray(b.shape.mesh.vertices).max(axis=0)
+            self._box_corners.append(np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)]))
         self._active = None  # candidate lists, made by prepare()
         self._listed_nodes = None  # the node list of the last prepare()
         self.graph_version = 0  # changes when the candidate arrays are reallocated (captured graphs must be re-made)
@@ -378,8 +390,9 @@ class BodyContact:
     def prepare(self, state, control, horizon_s: float) -> None:
         """Host-side work before a step or a captured chunk of ``horizon_s`` [s]: refit the film's facet BVH, and
         list the nodes, bonds and facets that can reach a body within the horizon (the contact kernels run over
-        these only). Reach: a body's bounding sphere, plus its travel and twice the fastest node's travel over
-        the horizon, plus two bond lengths (a facet's far corners). A plane reaches every node."""
+        these only). Reach: a mesh body's box at its current pose (a sphere: its ball), plus its travel and
+        twice the fastest node's travel over the horizon, plus two bond lengths (a facet's far corners). A
+        plane reaches every node (but no bond or facet: nodes alone meet a plane)."""
         model, bs = self.model, self.bodies
         if not self.has_film:
             return
@@ -388,23 +401,33 @@ class BodyContact:
                       device=model.device)  # fmt: skip
             self._film_mesh.refit()
         x = state.node_pos.numpy()
-        if self._all_nodes_active:
-            near = np.ones(model.node_count, dtype=bool)
-        else:
-            v = state.node_vel.numpy()
-            node_travel = 2.0 * float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v)))) * horizon_s if len(v) else 0.0
-            pivot, rot = state.body_pivot.numpy(), state.body_rotation.numpy()
-            vel, omega = control.body_velocity.numpy(), control.body_omega.numpy()
-            near = np.zeros(model.node_count, dtype=bool)
-            for k, b in enumerate(bs.bodies):
-                centre = pivot[k] + rot[k] @ (bs.center0_np[k] - bs.pivot0_np[k])
-                travel = (np.linalg.norm(vel[k]) + np.linalg.norm(omega[k]) * (bs.bound_radius_np[k] + np.linalg.norm(centre - pivot[k]))) * horizon_s
-                reach = bs.bound_radius_np[k] + self.radius_m + travel + node_travel + 2.0 * self._max_bond_m
-                near |= np.einsum("ij,ij->i", x - centre, x - centre) <= reach * reach
+        v = state.node_vel.numpy()
+        node_travel = 2.0 * float(np.sqrt(np.max(np.einsum("ij,ij->i", v, v)))) * horizon_s if len(v) else 0.0
+        pivot, rot = state.body_pivot.numpy(), state.body_rotation.numpy()
+        vel, omega = control.body_velocity.numpy(), control.body_omega.numpy()
+        # near a mesh or sphere body: within reach of its box (a sphere: of its ball) at the current pose
+        near = np.zeros(model.node_count, dtype=bool)
+        for k, b in enumerate(bs.bodies):
+            if b.shape.kind == PLANE:
+                continue
+            centre = pivot[k] + rot[k] @ (bs.center0_np[k] - bs.pivot0_np[k])
+            travel = (np.linalg.norm(vel[k]) + np.linalg.norm(omega[k]) * (bs.bound_radius_np[k] + np.linalg.norm(centre - pivot[k]))) * horizon_s
+            reach = self.radius_m + travel + node_travel + 2.0 * self._max_bond_m
+            if b.shape.kind == SPHERE:
+                r = bs.bound_radius_np[k] + reach
+                near |= np.einsum("ij,ij->i", x - centre, x - centre) <= r * r
+            else:
+                corners = self._box_corners[k] - bs.pivot0_np[k]
+                world = pivot[k] + corners @ rot[k].T
+                lo, hi = world.min(axis=0) - reach, world.max(axis=0) + reach
+                near |= np.all((x >= lo) & (x <= hi), axis=1)
+        # bonds and facets meet mesh and sphere bodies only (a plane is met by the nodes)
         bonds = np.flatnonzero(near[self._bond_nodes_np].any(axis=1))
         facets = np.flatnonzero(near[self._facet_nodes_np].any(axis=1))
         near[self._bond_nodes_np[bonds].ravel()] = True  # every node a listed bond or facet may push
         near[self._facet_nodes_np[facets].ravel()] = True
+        if self._all_nodes_active:
+            near[:] = True
         nodes = np.flatnonzero(near)
         # nodes off the list keep no stale contact (it would also switch off their damping); decided from the state
         # alone, so a run resumed from a checkpoint lists and resets exactly as the run that never stopped
@@ -461,7 +484,7 @@ class BodyContact:
                     kernels.contact.bond_body_contact,
                     dim=self._launch_dim("bonds"),
                     inputs=[model.bond_nodes, model.node_dof_locked, wp.float64(self.radius_m), self.bond_samples, bs.count, bs.kind,
-                            bs.watertight_reach, bs.mesh, bs.plane_normal, bs.sphere_radius, self._facet_test, bs.pivot0, bs.center0, bs.bound_radius,
+                            bs.watertight_reach, bs.mesh, bs.plane_normal, bs.sphere_radius, self._facet_test, bs.pivot0, bs.center0, bs.bound_radius, bs.half_extent,
                             wp.float64(dt), control.body_velocity, control.body_omega, state.body_pivot, state.body_rotation, state.body_pivot_prev,
                             state.body_rotation_prev, state.bond_broken_step, self._bond_facets, self._facet_bonds, state.node_pos,
                             state.node_vel],
@@ -504,7 +527,7 @@ class BodyContact:
             kernels.contact.node_body_contact,
             dim=self._launch_dim("nodes"),
             inputs=[model.node_mass, model.node_dof_locked, wp.float64(self.radius_m), bs.count, bs.kind, bs.watertight_reach, bs.mesh, bs.plane_normal,
-                    bs.sphere_radius, bs.pivot0, bs.center0, bs.bound_radius, bs.friction, wp.float64(dt), control.body_velocity, control.body_omega, state.body_pivot,
+                    bs.sphere_radius, bs.pivot0, bs.center0, bs.bound_radius, bs.half_extent, bs.friction, wp.float64(dt), control.body_velocity, control.body_omega, state.body_pivot,
                     state.body_rotation, state.body_pivot_prev, state.body_rotation_prev, state.node_pos, state.node_vel, first],
             outputs=[state.node_contact_impulse, state.node_contact_body, *self._active["nodes"]],
             device=model.device,
@@ -541,7 +564,7 @@ class BodyContact:
             kernels.contact.node_body_penetration,
             dim=model.node_count,
             inputs=[model.node_dof_locked, wp.float64(self.radius_m), bs.count, bs.kind, bs.watertight_reach, bs.mesh, bs.plane_normal, bs.sphere_radius, bs.pivot0,
-                    bs.center0, bs.bound_radius, wp.float64(dt), state.body_pivot, state.body_rotation, state.body_pivot_prev, state.body_rotation_prev,
+                    bs.center0, bs.bound_radius, bs.half_extent, wp.float64(dt), state.body_pivot, state.body_rotation, state.body_pivot_prev, state.body_rotation_prev,
                     state.node_pos, state.node_vel],
             outputs=[self._pen],
             device=model.device,

@@ -28,6 +28,7 @@ from .errors import InputError
 from .jsonio import atomic_write_bytes
 
 FORMAT = "mulchwarp checkpoint 1"
+RESIZABLE = ("soil_nbr", "soil_hist_t", "soil_hist_r", "soil_film_cand")  # list capacities grow with the contacts
 
 
 def _sizes(model) -> dict:
@@ -87,6 +88,9 @@ def load_checkpoint(path, model) -> tuple:
     if set(data) != names:
         raise InputError(f"checkpoint file {path}: its arrays {sorted(set(data) ^ names)} do not match this model's state")
     for name, values in data.items():
+        fresh = getattr(state, name)
+        if name not in RESIZABLE and tuple(values.shape[: fresh.ndim]) != tuple(fresh.shape):
+            raise InputError(f"checkpoint file {path}: array {name!r} has shape {values.shape}, this model's {fresh.shape}")
         setattr(state, name, wp.array(values, dtype=_DTYPES[meta["dtypes"][name]], device=model.device))
     for k, v in meta.get("host", {}).items():
         setattr(state, k, float(v))

@@ -52,7 +52,7 @@ _PARSERS = {"positive": POS, "nonnegative": NONNEG, "any": ANY, "int": _integer,
 
 _METAVARS = (("-mm-min", "MM_PER_MIN"), ("-mm", "MM"), ("-mpa", "MPA"), ("-n-m", "N_PER_M"), ("-j-m2", "J_PER_M2"), ("-n", "N"),
              ("-s", "SECONDS"))  # fmt: skip
-_GROUPS = (("protocol", "protocol"), ("film", "film and bonds"), ("law", "bond-law parameters"), ("numerics", "numerics and output"))
+_GROUPS = (("protocol", "protocol"), ("soil", "soil"), ("film", "film and bonds"), ("law", "bond-law parameters"), ("numerics", "numerics and output"))
 
 
 def _parser_of(field):

@@ -102,11 +102,12 @@ class UsdObserver:
             f = self.keeper.frames[-1]
             offsets = {n: np.asarray(self.spec.clamp_velocity_m_s[n], float) * f.time_s for n in self.spec.model.clamp_names}
             poses = None
+            st = ctx.state
             if self.spec.model.bodies is not None:
-                st = ctx.state
                 poses = (st.body_pivot.numpy(), st.body_rotation.numpy())
+            soil = st.soil_pos.numpy() if self.spec.model.soil is not None else None
             self.writer.write_frame(f.time_s, ctx.node_pos_m, f.bond_intact, f.bond_strain, offsets, time_code=ctx.time_code,
-                                    body_poses=poses)  # fmt: skip
+                                    body_poses=poses, soil_pos_m=soil)  # fmt: skip
 
     def close(self) -> None:
         self.writer.close()

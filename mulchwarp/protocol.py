@@ -77,6 +77,10 @@ class ProtocolSpec:
         pace_max: adaptive loading (:class:`LoadPacer`): while the film is far from failure the
             clamps and bodies move up to this many times faster than their velocities here
             (1: constant speed).
+        initial_state: the State the run starts from (a prepared scene, e.g. a film buried in a
+            settled bed; its clock at 0); default the model's rest state.
+        anchor_clamp may be None when the soil holds the film (pull-out): ``force_anchor_N`` is
+        then the force of the soil and the bodies on the film, against the pull.
     """
 
     name: str
@@ -84,7 +88,7 @@ class ProtocolSpec:
     solver: Solver
     control: Control
     pull_clamp: str
-    anchor_clamp: str
+    anchor_clamp: str | None
     clamp_velocity_m_s: dict
     gauge_length_m: float
     dt_s: float
@@ -102,6 +106,10 @@ class ProtocolSpec:
     load_body: str | None = None
     body_velocity_m_s: dict = dataclasses.field(default_factory=dict)
     pace_max: float = 1.0
+    initial_state: object = None
+
+    def _anchor_velocity(self) -> np.ndarray:
+        return np.zeros(3) if self.anchor_clamp is None else np.asarray(self.clamp_velocity_m_s[self.anchor_clamp], float)
 
     @property
     def pull_direction(self) -> np.ndarray:
@@ -110,7 +118,7 @@ class ProtocolSpec:
             if not np.linalg.norm(v) > 0.0:
                 raise InputError(f"the load body {self.load_body!r} must move (nonzero velocity)")
             return v / np.linalg.norm(v)
-        rel = np.asarray(self.clamp_velocity_m_s[self.pull_clamp], float) - np.asarray(self.clamp_velocity_m_s[self.anchor_clamp], float)
+        rel = np.asarray(self.clamp_velocity_m_s[self.pull_clamp], float) - self._anchor_velocity()
         n = np.linalg.norm(rel)
         if n <= 0.0:
             raise InputError("the pull and anchor clamps must move relative to each other (nonzero speed)")
@@ -120,7 +128,7 @@ class ProtocolSpec:
     def separation_speed_m_s(self) -> float:
         if self.load_body is not None:
             return float(np.linalg.norm(self.body_velocity_m_s[self.load_body]))
-        rel = np.asarray(self.clamp_velocity_m_s[self.pull_clamp], float) - np.asarray(self.clamp_velocity_m_s[self.anchor_clamp], float)
+        rel = np.asarray(self.clamp_velocity_m_s[self.pull_clamp], float) - self._anchor_velocity()
         return float(np.linalg.norm(rel))
 
 
@@ -274,7 +282,8 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
     """
     from .usd import UsdRunWriter
 
-    model, solver, control, state = spec.model, spec.solver, spec.control, spec.model.state()
+    model, solver, control = spec.model, spec.solver, spec.control
+    state = spec.initial_state if spec.initial_state is not None else model.state()
     pacer = LoadPacer(spec)
     if pacer.enabled:
         drive(spec, pacer.pace_max)  # the fastest loading must be steppable too
@@ -294,6 +303,10 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
     self_contact = any(c.name == "self_contact" for c in solver.constraints)
     if self_contact:
         body_columns.append("self_overlap_m")  # largest overlap of the film's layers (thickness - distance)
+    if model.soil is not None:  # per body the soil's force on it; the soil's energy, speed and largest overlaps / radius
+        body_columns += [f"{b}_soil_force_{a}_N" for b in model.body_names for a in "xyz"]
+        body_columns += ["soil_film_force_x_N", "soil_film_force_y_N", "soil_film_force_z_N", "soil_film_normal_force_N", "soil_kinetic_energy_J",
+                         "soil_max_speed_m_s", "soil_body_overlap_ratio", "soil_film_overlap_ratio", "soil_pair_overlap_ratio"]  # fmt: skip
     columns = [*BASE_COLUMNS, *spec.columns.keys(), *body_columns, *ENERGY_COLUMNS, "load_pace"]
     usd_every = max(1, int(spec.usd_every), int(math.ceil(max(1, spec.frame_count) / usd_frames_within(model, spec.usd_budget_mb))))
     frame_time_s = steps_per_frame * dt * usd_every
@@ -334,7 +347,13 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
                 anchor_force = float(-np.dot(meas.clamp_force_N[spec.anchor_clamp], direction))
             else:
                 force = float(np.dot(meas.clamp_force_N[spec.pull_clamp], direction))
-                anchor_force = float(-np.dot(meas.clamp_force_N[spec.anchor_clamp], direction))
+                if spec.anchor_clamp is not None:
+                    anchor_force = float(-np.dot(meas.clamp_force_N[spec.anchor_clamp], direction))
+                else:  # the soil holds the film (and any body it rubs on): their force on the film, against the pull
+                    hold = np.asarray(meas.soil["film_force_N"]) if meas.soil is not None else np.zeros(3)
+                    for b in model.body_names:
+                        hold = hold - meas.body_force_N[b]
+                    anchor_force = float(-np.dot(hold, direction))
             bodies = []
             for b in model.body_names:
                 bodies += [*meas.body_force_N[b].tolist(), *meas.body_torque_N_m[b].tolist(), meas.body_contacts[b]]
@@ -342,6 +361,12 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
                 bodies.append(meas.max_penetration_m)
             if self_contact:
                 bodies.append(meas.self_overlap_m)
+            if meas.soil is not None:
+                so = meas.soil
+                for b in model.body_names:
+                    bodies += so["body_force_N"][b].tolist()
+                bodies += [*np.asarray(so["film_force_N"]).tolist(), so["film_normal_force_N"], so["kinetic_energy_J"], so["max_speed_m_s"], so["max_body_overlap_ratio"],
+                           so["max_film_overlap_ratio"], so["max_pair_overlap_ratio"]]  # fmt: skip
             ctx.row = [meas.time_s, disp, elong, force, anchor_force, nbroken, *(float(fn(ctx)) for fn in spec.columns.values()),
                        *bodies, meas.kinetic_energy_J, meas.elastic_energy_J, pacer.factor]  # fmt: skip
             rows.append(ctx.row)

@@ -290,7 +290,7 @@ class SoilModel:
             # reactions on each body since the last measure [N s], [N m s]
             "soil_body_impulse": wp.zeros(max(nb, 1), dtype=wp.vec3d, device=d),
             "soil_body_angular_impulse": wp.zeros(max(nb, 1), dtype=wp.vec3d, device=d),
-            "soil_stats": wp.zeros(4, dtype=wp.float64, device=d),
+            "soil_stats": wp.zeros(8, dtype=wp.float64, device=d),
         }
 
 
@@ -439,6 +439,7 @@ class SoilForces:
             z = wp.zeros(1, dtype=wp.vec3d, device=d)
             b.kind = wp.zeros(1, dtype=wp.int32, device=d)
             b.watertight_reach = b.sphere_radius = b.bound_radius = wp.zeros(1, dtype=wp.float64, device=d)
+            b.half_extent = wp.zeros(1, dtype=wp.vec3d, device=d)
             b.mesh = wp.zeros(1, dtype=wp.uint64, device=d)
             b.plane_normal = b.pivot0 = b.center0 = b.velocity = b.omega = b.pivot = b.pivot_prev = z
             b.rotation = b.rotation_prev = wp.zeros(1, dtype=wp.mat33d, device=d)
@@ -446,6 +447,7 @@ class SoilForces:
         b.count = bs.count
         b.kind, b.watertight_reach, b.mesh, b.plane_normal = bs.kind, bs.watertight_reach, bs.mesh, bs.plane_normal
         b.sphere_radius, b.pivot0, b.center0, b.bound_radius = bs.sphere_radius, bs.pivot0, bs.center0, bs.bound_radius
+        b.half_extent = bs.half_extent
         b.velocity, b.omega = control.body_velocity, control.body_omega
         b.pivot, b.rotation, b.pivot_prev, b.rotation_prev = state.body_pivot, state.body_rotation, state.body_pivot_prev, state.body_rotation_prev
         return b
@@ -486,8 +488,8 @@ class SoilForces:
 
     def measure(self, state, control, elapsed_s: float) -> dict:
         """Kinetic and elastic energy [J], largest speed [m/s], the largest overlaps / radius since the last
-        measure (against bodies, the film, other particles), and the soil's mean force [N] and torque [N m]
-        on each body over ``elapsed_s``. Called by the solver's measure after its measure-mode ``eval``
+        measure (against bodies, the film, other particles), the soil's force on the film now [N], and the
+        soil's mean force [N] and torque [N m] on each body over ``elapsed_s``. Called by the solver's measure after its measure-mode ``eval``
         (which adds the elastic energy); resets the running maxima and the impulse sums."""
         model, soil = self.model, self.soil
         d = model.device
@@ -513,6 +515,8 @@ class SoilForces:
             "max_body_overlap_ratio": float(stats[0]),
             "max_film_overlap_ratio": float(stats[1]),
             "max_pair_overlap_ratio": float(stats[2]),
+            "film_force_N": stats[4:7].copy(),
+            "film_normal_force_N": float(stats[7]),
             "body_force_N": force,
             "body_torque_N_m": torque,
         }

@@ -146,6 +146,16 @@ class Solver:
         self.force_terms.append(term)
         self._graphs.clear()
 
+    def set_damping(self, damping: float | None = None, soil_damping: float | None = None) -> None:
+        """Change the film's Cundall damping and/or the soil's (captured graphs hold the old values: they are dropped)."""
+        if damping is not None:
+            self.damping = require_range("damping", damping, 0.0, 1.0, hi_open=True)
+        if soil_damping is not None:
+            if self.soil is None:
+                raise InputError("soil_damping: the model has no soil")
+            self.soil.damping = require_range("soil_damping", soil_damping, 0.0, 1.0, hi_open=True)
+        self._graphs.clear()
+
     def force_term(self, name: str):
         """The registered force term called ``name``."""
         for term in self.force_terms:

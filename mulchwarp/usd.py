@@ -65,6 +65,7 @@ class UsdRunWriter:
         write_nodes: bool = True,
         save_interval_s: float | None = None,
         display_width_m: float | None = None,
+        soil_every: int = 1,
     ):
         Gf, Sdf, Usd, UsdGeom, Vt = _pxr()
         self._Vt, self._Gf = Vt, Gf
@@ -172,7 +173,8 @@ class UsdRunWriter:
                     bm.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
                     bm.CreateDisplayColorAttr(Vt.Vec3fArray([Gf.Vec3f(0.6, 0.6, 0.65)]))
                 else:  # a plane: a large square at its point, for the viewer
-                    half = 2.0 * float(np.ptp(film.node_pos_m, axis=0).max() + 1e-3)
+                    extent = film.node_pos_m if model.node_count else model.soil.soil.positions_m if model.soil is not None else np.zeros((1, 3))
+                    half = 2.0 * float(np.ptp(extent, axis=0).max() + 1e-3)
                     n = np.asarray(b.shape.normal)
                     t1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
                     t1 /= np.linalg.norm(t1)
@@ -185,6 +187,23 @@ class UsdRunWriter:
                     bm.CreateFaceVertexIndicesAttr(Vt.IntArray([0, 1, 2, 3]))
                     bm.CreateDisplayColorAttr(Vt.Vec3fArray([Gf.Vec3f(0.45, 0.35, 0.25)]))
             self._body_pivot0 = model.bodies.pivot0_np
+        # the soil: every soil_every-th particle as Points with their diameters as widths, positions time-sampled
+        self._soil_points = None
+        self._soil_pick = None
+        if model.soil is not None:
+            if int(soil_every) < 1:
+                raise ValueError(f"soil_every must be an integer >= 1, got {soil_every!r}")
+            self._soil_pick = np.arange(0, model.soil.count, int(soil_every))
+            sp = UsdGeom.Points.Define(stage, "/Run/Soil")
+            sp.CreateWidthsAttr(Vt.FloatArray.FromNumpy((2.0 * model.soil.radius_np[self._soil_pick]).astype(np.float32)))
+            sp.SetWidthsInterpolation(UsdGeom.Tokens.vertex)
+            sp.CreateDisplayColorAttr(Vt.Vec3fArray([Gf.Vec3f(0.55, 0.4, 0.25)]))
+            UsdGeom.PrimvarsAPI(sp.GetPrim()).CreatePrimvar("particleId", Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.vertex).Set(
+                Vt.IntArray.FromNumpy(self._soil_pick.astype(np.int32)))  # fmt: skip
+            self._soil_points = sp.CreatePointsAttr()
+            data["soil_particle_count"] = int(model.soil.count)
+            data["soil_every"] = int(soil_every)
+            stage.GetRootLayer().customLayerData = data
         self._clamp_translate = {}
         UsdGeom.Scope.Define(stage, "/Run/Clamps")
         for name in model.clamp_names:
@@ -198,7 +217,7 @@ class UsdRunWriter:
         self.save()
 
     def write_frame(self, time_s: float, node_pos_m: np.ndarray, bond_intact: np.ndarray, bond_strain: np.ndarray, clamp_offset_m: dict,
-                    time_code: float | None = None, body_poses=None) -> int:  # fmt: skip
+                    time_code: float | None = None, body_poses=None, soil_pos_m=None) -> int:  # fmt: skip
         """Author the frame at simulated time ``time_s``; returns its index.
 
         ``time_code``: the frame's time code (regular frames: whole numbers); default
@@ -211,8 +230,11 @@ class UsdRunWriter:
         pos32 = np.ascontiguousarray(node_pos_m, dtype=np.float32)
         self._mesh_points.Set(Vt.Vec3fArray.FromNumpy(pos32), t)
         self._sim_time.Set(float(time_s), t)
-        lo, hi = pos32.min(axis=0), pos32.max(axis=0)
-        self._mesh_extent.Set(Vt.Vec3fArray.FromNumpy(np.stack([lo, hi])), t)
+        if len(pos32):
+            lo, hi = pos32.min(axis=0), pos32.max(axis=0)
+            self._mesh_extent.Set(Vt.Vec3fArray.FromNumpy(np.stack([lo, hi])), t)
+        if self._soil_points is not None and soil_pos_m is not None:
+            self._soil_points.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(np.asarray(soil_pos_m)[self._soil_pick], dtype=np.float32)), t)
         if self._node_points is not None:
             self._node_points.Set(Vt.Vec3fArray.FromNumpy(pos32), t)
         self._bond_points.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(pos32[self._bond_nodes].reshape(-1, 3))), t)
@@ -301,6 +323,8 @@ class UsdRun:
         facet_nodes: (F_facets, 3) int32.
         hole_indices: list of (frame) int arrays of broken facets.
         metadata: the layer's custom data (``run`` decoded from JSON).
+        soil_pos_m: (F, P', 3) float32 positions of the soil particles written (every ``soil_every``-th), or None.
+        soil_radius_m: (P',) their radii [m], or None.
     """
 
     time_codes: np.ndarray
@@ -312,6 +336,8 @@ class UsdRun:
     facet_nodes: np.ndarray
     hole_indices: list
     metadata: dict
+    soil_pos_m: np.ndarray | None = None
+    soil_radius_m: np.ndarray | None = None
 
     @property
     def frame_count(self) -> int:
@@ -367,7 +393,16 @@ def read_run_usd(path) -> UsdRun:
         time_s = np.array([sim_attr.Get(t) for t in codes], dtype=np.float64)
     else:
         time_s = codes / rate  # files from before adaptive loading: the code is the simulated time x the rate
+    soil_pos = soil_radius = None
+    soil_prim = stage.GetPrimAtPath("/Run/Soil")
+    if soil_prim:
+        sp = UsdGeom.Points(soil_prim)
+        soil_radius = 0.5 * np.array(sp.GetWidthsAttr().Get(), dtype=np.float64)
+        sattr = sp.GetPointsAttr()
+        soil_pos = np.stack([np.array(sattr.Get(t), dtype=np.float32).reshape(-1, 3) for t in codes]) if codes.size else np.zeros((0, len(soil_radius), 3), np.float32)
     return UsdRun(
+        soil_pos_m=soil_pos,
+        soil_radius_m=soil_radius,
         time_codes=codes,
         time_s=time_s,
         node_pos_m=pos,
@@ -393,6 +428,8 @@ def describe_run(path) -> str:
         lines.append(f"simulated time: {run.time_s[0]:.6g} .. {run.time_s[-1]:.6g} s")
     n_nodes = run.node_pos_m.shape[1] if run.frame_count else meta.get("node_count", 0)
     lines.append(f"nodes: {n_nodes}  bonds: {run.bond_nodes.shape[0]}  facets: {run.facet_nodes.shape[0]}")
+    if run.soil_pos_m is not None:
+        lines.append(f"soil: {meta.get('soil_particle_count', run.soil_radius_m.size)} particles ({run.soil_radius_m.size} written)")
     if run.frame_count:
         lines.append(f"broken at last frame: bonds {int((~run.bond_intact[-1]).sum())}  facets {int(run.hole_indices[-1].size)}")
     return "\n".join(lines)

@@ -5,7 +5,10 @@ unstructured grid per USD frame, written by meshio) and ``RUN/vtk/RUN.pvd``, the
 ParaView collection that orders them by simulated time. Each frame holds the film's
 facets (triangles) and bonds (lines) with cell data ``strain`` (bond strain; a facet
 carries the largest of its bonds') and ``intact`` (1/0), and point data
-``displacement_m`` (from the rest position).
+``displacement_m`` (from the rest position). A run with soil also gets
+``RUN/vtk/soil_00000.vtu ...`` (the particles written to the USD, as vertices with point
+data ``radius_m``; show them with ParaView's Glyph filter, sphere, scale by radius), as
+part 1 of the same collection.
 """
 
 from __future__ import annotations
@@ -61,10 +64,19 @@ def export_vtk(run_dir, out_dir=None) -> Path:
         tmp = out / f".{name}.tmp.vtu"
         meshio.write(tmp, mesh, file_format="vtu")
         os.replace(tmp, out / name)
-        entries.append((float(run.time_s[k]), name))
+        entries.append((float(run.time_s[k]), name, 0))
+        if run.soil_pos_m is not None:
+            sp = run.soil_pos_m[k].astype(np.float64)
+            smesh = meshio.Mesh(points=sp, cells=[("vertex", np.arange(len(sp), dtype=np.int64).reshape(-1, 1))],
+                                point_data={"radius_m": run.soil_radius_m})  # fmt: skip
+            sname = f"soil_{k:05d}.vtu"
+            stmp = out / f".{sname}.tmp.vtu"
+            meshio.write(stmp, smesh, file_format="vtu")
+            os.replace(stmp, out / sname)
+            entries.append((float(run.time_s[k]), sname, 1))
     pvd = out / f"{base.name or 'run'}.pvd"
     lines = ['<?xml version="1.0"?>', '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">', "  <Collection>"]
-    lines += [f'    <DataSet timestep="{t:.9g}" group="" part="0" file={quoteattr(name)}/>' for t, name in entries]
+    lines += [f'    <DataSet timestep="{t:.9g}" group="" part="{part}" file={quoteattr(name)}/>' for t, name, part in entries]
     lines += ["  </Collection>", "</VTKFile>", ""]
     tmp = pvd.with_name(f".{pvd.name}.tmp")
     tmp.write_text("\n".join(lines))
