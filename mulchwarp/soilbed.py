@@ -12,7 +12,8 @@ start on a jittered lattice above the floor (a loose cloud, 2.3 radii apart) and
 under gravity until the kinetic energy per particle is below ``settle_energy_ratio`` of
 m g r (or ``settle_time_s`` runs out). Porosity is measured in the bed's core: away from
 the walls and the floor by two largest radii, below the surface by three, as the volume
-fraction outside every sphere (Monte Carlo over 200k points, +-0.2 %).
+fraction outside every sphere (Monte Carlo over 200k points, +-0.2 %); a bed too shallow for that core is measured between
+10 % and 90 % of its depth (``measured_in_core`` false).
 """
 
 from __future__ import annotations
@@ -204,8 +205,11 @@ def measure_bed(positions_m: np.ndarray, radii_m: np.ndarray, spec: BedSpec) -> 
     """Surface height [m], porosity and bulk density [kg/m^3] of the bed's core (see the module doc)."""
     h = surface_height(positions_m, radii_m, spec.length_m, spec.width_m)
     margin = 2.0 * float(radii_m.max())
-    lo = (margin, margin, margin)
-    hi = (spec.length_m - margin, spec.width_m - margin, h - 1.5 * margin)
+    lo = [margin, margin, margin]
+    hi = [spec.length_m - margin, spec.width_m - margin, h - 1.5 * margin]
+    core = hi[2] > lo[2] + margin
+    if not core:  # a bed a few grains deep: measured over most of its depth (floor and surface layers included)
+        lo[2], hi[2] = 0.1 * h, 0.9 * h
     phi = porosity(positions_m, radii_m, lo, hi)
     return {
         "particles": int(len(radii_m)),
@@ -214,6 +218,7 @@ def measure_bed(positions_m: np.ndarray, radii_m: np.ndarray, spec: BedSpec) -> 
         "solid_fraction": 1.0 - phi,
         "bulk_density_kg_m3": spec.material.density_kg_m3 * (1.0 - phi),
         "core_box_m": [list(lo), list(hi)],
+        "measured_in_core": bool(core),
     }
 
 

@@ -1,0 +1,80 @@
+"""Pull-out: a small strip buried in a small bin; the run folder, force balance, depth trend, no penetration."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mulchwarp.protocols import pullout
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = dict(strip_width_m=0.008, buried_length_m=0.016, free_length_m=0.004, base_depth_m=0.004, max_displacement_m=0.004, frames=40)
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("MULCHWARP_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "mulchwarp-cache"))
+
+
+def _read_csv(path):
+    lines = Path(path).read_text().splitlines()
+    return lines[0].split(","), np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
+
+
+@pytest.fixture(scope="module")
+def shallow(tmp_path_factory):
+    mp = pytest.MonkeyPatch()
+    mp.setenv("MULCHWARP_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "mulchwarp-cache"))
+    out = tmp_path_factory.mktemp("pullout") / "shallow"
+    summary = pullout.run(pullout.PulloutConfig(depth_m=0.004, **SMALL), out_dir=out, progress=False)
+    mp.undo()
+    return out, summary
+
+
+def test_pullout_writes_a_run_folder_that_replot_inspect_and_export_read(shallow, tmp_path):
+    out, summary = shallow
+    for name in ("curve.csv", "summary.json", "curve.png", "top.png", "pullout.usdc", "config.resolved.json"):
+        assert (out / name).is_file()
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["peak_force_N"] == summary["peak_force_N"] > 0
+    assert summary["outcome"] in ("slid out", "torn", "still in")
+    from mulchwarp.usd import read_run_usd
+
+    run = read_run_usd(out)
+    assert run.soil_pos_m is not None and run.soil_pos_m.shape[1] == summary["soil_particles"]
+    assert run.frame_count >= 2
+    env = {"MULCHWARP_CACHE_DIR": str(Path(str(out)).parent.parent / "mulchwarp-cache")}
+    import os
+
+    env = {**os.environ, **env}
+    (out / "curve.png").unlink()
+    for args in (["replot", str(out)], ["inspect", str(out)], ["export", str(out), "--format", "vtk"]):
+        r = subprocess.run([sys.executable, "-m", "mulchwarp", *args], capture_output=True, text=True, cwd=tmp_path, env=env)
+        assert r.returncode == 0, r.stderr
+    assert (out / "curve.png").is_file()
+    assert sorted((out / "vtk").glob("soil_*.vtu"))
+
+
+def test_pullout_forces_balance_and_nothing_passes_through(shallow):
+    out, summary = shallow
+    header, data = _read_csv(out / "curve.csv")
+    pull, hold = data[:, header.index("force_N")], data[:, header.index("force_anchor_N")]
+    # quasi-static: the clamp's pull is what the soil and the slot hold, on average over the run
+    assert abs(pull.mean() - hold.mean()) < 0.15 * pull.max()
+    assert summary["max_soil_film_overlap_ratio"] < 0.1 and summary["max_soil_body_overlap_ratio"] < 0.1
+    # the soil presses on the strip: the normal force on it is about the weight of the cover on both faces
+    normal = data[0, header.index("soil_film_normal_force_N")]
+    expected = 2 * summary["bulk_density_kg_m3"] * 9.81 * summary["cover_m"] * summary["buried_area_m2"]
+    assert 0.5 * expected < normal < 1.5 * expected
+
+
+def test_a_deeper_strip_holds_harder(shallow, tmp_path):
+    _, shallow_summary = shallow
+    deep = pullout.run(pullout.PulloutConfig(depth_m=0.012, **SMALL), out_dir=tmp_path / "deep", progress=False, write_usd=False)
+    assert deep["cover_m"] > 2 * shallow_summary["cover_m"]
+    assert deep["peak_force_N"] > 1.3 * shallow_summary["peak_force_N"]
