@@ -347,7 +347,10 @@ def soil_forces(
                     body_hist_t_out[i, b] = z3
                     body_hist_r_out[i, b] = z3
                 continue
-        g = contact_geometry(bodies.kind[b], bodies.watertight_reach[b], bodies.mesh[b], bodies.plane_normal[b],
+        # a closed mesh is queried only as far as a particle can be inside it (its walls are thicker than the
+        # particle's step): a short BVH query, not one across the whole body
+        reach_b = wp.min(bodies.watertight_reach[b], wp.float64(4.0) * ri + wp.length(vi) * dt)
+        g = contact_geometry(bodies.kind[b], reach_b, bodies.mesh[b], bodies.plane_normal[b],
                              bodies.sphere_radius[b], bodies.center0[b], bodies.pivot[b], bodies.rotation[b], bodies.pivot_prev[b],
                              bodies.rotation_prev[b], bodies.pivot0[b], xi, xi - vi * dt, ri)  # fmt: skip
         overlap_b = g[3]

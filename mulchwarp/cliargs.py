@@ -91,8 +91,8 @@ def add_film_arguments(parser: argparse.ArgumentParser, config_cls) -> None:
     groups = {key: parser.add_argument_group(title) for key, title in _GROUPS}
     for f in flag_fields(config_cls):
         flag = f.metadata[FLAG]
-        if f.metadata.get(KIND) == "bool":  # a switch: on when given
-            groups[f.metadata.get(GROUP, "film")].add_argument(flag, dest=f.name, action="store_true", default=None,
+        if f.metadata.get(KIND) == "bool":  # a switch: --flag on, --no-flag off
+            groups[f.metadata.get(GROUP, "film")].add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=None,
                                                                help=f.metadata.get(HELP, "").replace("%", "%%"))  # fmt: skip
             continue
         parse = _parser_of(f)

@@ -38,6 +38,11 @@ def _pyplot():
     return plt
 
 
+def save_figure(fig, path) -> None:
+    """Save a matplotlib figure atomically (a temporary file renamed over ``path``)."""
+    _save(fig, Path(path))
+
+
 def _save(fig, path: Path) -> None:
     tmp = path.with_name(path.stem + ".tmp.png")
     fig.savefig(tmp, dpi=120)

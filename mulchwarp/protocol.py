@@ -45,6 +45,7 @@ STIFFNESS_WINDOW = (0.002, 0.02)  # elongation range of the initial-stiffness fi
 WARN_STEPS = 1e8  # more steps than this: a warning before stepping
 MAX_STEPS = 1e9  # more steps than this: refused unless force=True
 NS_PER_NODE_STEP_CPU = 35.0  # wall-time estimate before stepping (tools/bench.py on a 2-core CPU)
+NS_PER_PARTICLE_STEP_CPU = 400.0  # the same for soil particles (tools/bench.py --soil)
 
 
 @dataclasses.dataclass
@@ -159,6 +160,8 @@ def usd_frames_within(model: Model, budget_mb: float) -> int:
     """How many USD frames fit in ``budget_mb``: per frame float32 points of the mesh, the nodes and
     two per bond (curves), a float strain and an RGB colour per bond."""
     bytes_per_frame = 12 * (2 * model.node_count + 2 * model.bond_count) + 16 * model.bond_count
+    if model.soil is not None:
+        bytes_per_frame += 12 * model.soil.count
     return max(2, int(budget_mb * 1e6 / bytes_per_frame))
 
 
@@ -242,8 +245,10 @@ def check_run_size(spec: ProtocolSpec, force: bool = False) -> dict:
     """Steps and an estimated wall time of the run; InputError above MAX_STEPS unless ``force``, a warning above WARN_STEPS."""
     steps = planned_steps(spec)
     node_steps = steps * spec.model.node_count
-    est = node_steps * NS_PER_NODE_STEP_CPU * 1e-9 if spec.model.device.is_cpu else None
-    text = f"{steps:,} steps of {spec.dt_s:.3g} s on {spec.model.node_count:,} nodes" + (
+    particles = spec.model.soil.count if spec.model.soil is not None else 0
+    est = (node_steps * NS_PER_NODE_STEP_CPU + steps * particles * NS_PER_PARTICLE_STEP_CPU) * 1e-9 if spec.model.device.is_cpu else None
+    what = f"{spec.model.node_count:,} nodes" + (f" and {particles:,} soil particles" if particles else "")
+    text = f"{steps:,} steps of {spec.dt_s:.3g} s on {what}" + (
         f", about {_duration(est)} on this CPU" if est is not None else "")  # fmt: skip
     if steps > MAX_STEPS and not force:
         raise InputError(f"{text}: more than {MAX_STEPS:.0e} steps; raise --speedup or --mass-scale, shorten the test, "
@@ -342,9 +347,12 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
                 disp = speed * meas.time_s
             elong = disp / spec.gauge_length_m
             ctx = FrameContext(spec, state, meas, pos_np, intact_np, elongation=elong)
-            if spec.load_body is not None:  # the film resists the body; the anchor clamp holds the film
-                force = float(-np.dot(meas.body_force_N[spec.load_body], direction))
-                anchor_force = float(-np.dot(meas.clamp_force_N[spec.anchor_clamp], direction))
+            if spec.load_body is not None:  # the film (and the soil) resist the body; the anchor clamp holds the film
+                resist = np.asarray(meas.body_force_N[spec.load_body])
+                if meas.soil is not None:
+                    resist = resist + meas.soil["body_force_N"][spec.load_body]
+                force = float(-np.dot(resist, direction))
+                anchor_force = float(-np.dot(meas.clamp_force_N[spec.anchor_clamp], direction)) if spec.anchor_clamp is not None else 0.0
             else:
                 force = float(np.dot(meas.clamp_force_N[spec.pull_clamp], direction))
                 if spec.anchor_clamp is not None:

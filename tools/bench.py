@@ -6,6 +6,7 @@
     python tools/bench.py --sizes 2481 --contact   # + the puncture film with and without the probe in contact
     python tools/bench.py --protocol tensile       # whole default runs: wall time to answer (see below)
     python tools/bench.py --protocol tensile tear --protocol-args "--pace-max 1" --repeat 3
+    python tools/bench.py --soil 20000 --devices cpu    # a settled bed: particle-steps/s
 
 Each case is the paper's symmetric strip (u = 1 mm, k = 43.3 N/m, tension-only
 bonds), 20 mm wide and as long as needed for the node count, clamped like the
@@ -13,6 +14,11 @@ tensile test and pulled at 1 m/s with Cundall damping 0.2, stepped through
 Solver.advance (captured graphs of 50 steps). The strip is pre-stretched by 1%
 so the bond kernel does its full work (an unloaded tension-only bond returns
 early). Timing covers advance() plus a final synchronize.
+
+``--soil N ...`` times a settled soil bed of about N particles (r 1.5 mm +- 10 %, E 1e7 Pa,
+mu 0.5, rolling resistance 0.1, restitution 0.5, in a box of planes as wide as it is 2.5 x
+deep; poured and settled once, kept in ``MULCHWARP_CACHE_DIR``): particle-steps per second
+over ``--seconds`` of stepping, gravity on.
 
 ``--protocol NAME ...`` times whole default runs as a user starts them (``mulchwarp NAME
 --out <tmp> --quiet`` in a fresh process, USD written, kernels already in Warp's cache):
@@ -130,6 +136,53 @@ def bench_puncture(device: str, seconds: float, probe: bool, probe_diameter_m: f
             "node_steps_per_s": steps * model.node_count / wall}  # fmt: skip
 
 
+def soil_bed_for(count: int, device: str):
+    """A settled bed of about ``count`` particles (poured once, cached)."""
+    from pathlib import Path
+
+    from mulchwarp.soil import ContactPair
+    from mulchwarp.soilbed import BedSpec, load_bed, pour_bed
+
+    pair = ContactPair(restitution=0.5, friction=0.5, rolling_friction=0.1)
+    volume = count * 4.0 / 3.0 * np.pi * 1.5e-3**3 * 1.01 / 0.58
+    depth = (volume / 6.25) ** (1.0 / 3.0)  # a box 2.5 depths wide each way
+    spec = BedSpec(2.5 * depth, 2.5 * depth, depth, soil_soil=pair, soil_body=pair, settle_time_s=1.0, count=int(count))
+    cache = Path(os.environ.get("MULCHWARP_CACHE_DIR", Path.home() / ".cache" / "mulchwarp")) / f"bench_bed_{int(count)}.npz"
+    if cache.exists():
+        return load_bed(cache)
+    t0 = time.perf_counter()
+    bed = pour_bed(spec, device=device)
+    print(f"poured and settled {count} particles in {time.perf_counter() - t0:.0f} s (cached in {cache})", flush=True)
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    bed.save(cache)
+    return bed
+
+
+def bench_soil(count: int, device: str, seconds: float) -> dict:
+    from mulchwarp.soilbed import box_walls
+
+    bed = soil_bed_for(count, "cpu")
+    b = mw.ModelBuilder(None)
+    b.add_soil(bed.soil())
+    box_walls(b, bed.spec.length_m, bed.spec.width_m)
+    model = b.finalize(device)
+    solver = mw.Solver(model, gravity_m_s2=(0.0, 0.0, -9.81))
+    state, control = model.state(), model.control()
+    dt = 0.9 * model.stable_time_step()
+    solver.advance(state, control, dt, 200)  # compile, capture, let the fresh contact springs load
+    wp.synchronize_device(device)
+    steps, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        solver.advance(state, control, dt, 500)
+        steps += 500
+    wp.synchronize_device(device)
+    wall = time.perf_counter() - t0
+    listed = state.soil_nbr.numpy().reshape(model.soil.count, -1)
+    return {"device": device, "particles": model.soil.count, "steps_per_s": steps / wall, "particle_steps_per_s": steps * model.soil.count / wall,
+            "porosity": bed.stats["porosity"], "rebuilds": solver.soil.rebuilds, "steps": steps,
+            "mean_listed": float((listed >= 0).sum(axis=1).mean())}  # fmt: skip
+
+
 def bench_protocol(name: str, extra: list, repeat: int) -> dict:
     """Wall time to answer of ``mulchwarp NAME`` (a fresh process each time) and the run's own step counts."""
     walls, summaries = [], []
@@ -161,7 +214,22 @@ def main(argv=None) -> int:
                         help="time whole default runs of these protocols instead of the step benchmark (wall time to answer)")
     parser.add_argument("--protocol-args", default="", help="extra flags for every --protocol run, e.g. \"--pace-max 1\"")
     parser.add_argument("--repeat", type=int, default=1, help="--protocol runs per protocol (min and median reported)")
+    parser.add_argument("--soil", type=int, nargs="+", default=None, metavar="N",
+                        help="time settled soil beds of about N particles instead (particle-steps/s)")
     args = parser.parse_args(argv)
+    if args.soil:
+        wp.config.log_level = wp.LOG_ERROR
+        wp.init()
+        devices = args.devices or (["cpu"] + (["cuda:0"] if wp.is_cuda_available() else []))
+        print(f"machine: {platform.machine()} {platform.processor()} ({os.cpu_count()} cores), {platform.system()} {platform.release()}")
+        print(f"python {platform.python_version()}, warp {wp.config.version}, mulchwarp {mw.__version__}")
+        print(f"{'device':8} {'particles':>9} {'steps/s':>9} {'particle-steps/s':>17} {'listed/particle':>16} {'rebuilds':>9}")
+        for d in devices:
+            for n in args.soil:
+                r = bench_soil(n, d, args.seconds)
+                print(f"{r['device']:8} {r['particles']:9d} {r['steps_per_s']:9.0f} {r['particle_steps_per_s']:17.3e} {r['mean_listed']:16.1f} "
+                      f"{r['rebuilds']:9d}", flush=True)  # fmt: skip
+        return 0
     if args.protocol:
         from mulchwarp.protocols import PROTOCOLS
 

@@ -41,8 +41,9 @@ import numpy as np
 
 from ..bodies import box
 from ..config import FilmRunConfig
-from ..errors import InputError, require_finite_positive, require_range
-from ..fields import MM, MPA, param
+from ..soilconfig import SoilFields
+from ..errors import InputError, require_finite_positive
+from ..fields import MM, param
 from ..film import Film, rectangle_film
 from ..outputs import pick_frames, plot_curve, plot_morphology
 from ..protocol import ProtocolSetup, ProtocolSpec, common_summary, compare_reference, intact_components
@@ -54,7 +55,7 @@ BACK_GAP_M = 6e-3  # soil behind the strip's buried end
 
 
 @dataclasses.dataclass(frozen=True)
-class PulloutConfig(FilmRunConfig):
+class PulloutConfig(SoilFields, FilmRunConfig):
     """Pull-out test inputs (SI)."""
 
     strip_width_m: float = param(0.02, "--strip-width-mm", MM, "strip width [mm] (default 20)", kind="positive", group="protocol")
@@ -65,21 +66,6 @@ class PulloutConfig(FilmRunConfig):
     base_depth_m: float = param(0.01, "--base-mm", MM, "soil under the strip [mm] (default 10)", kind="positive", group="protocol")
     pull_speed_m_s: float = param(0.05, "--pull-speed-mm-s", MM, "pull speed [mm/s] (default 50)", kind="positive", group="protocol")
     max_displacement_m: float = param(0.02, "--max-displacement-mm", MM, "stop at this pull [mm] (default 20)", kind="positive", group="protocol")
-    particle_radius_m: float = param(1.5e-3, "--particle-radius-mm", MM, "mean soil particle radius [mm] (default 1.5)", kind="positive",
-                                     group="soil")  # fmt: skip
-    radius_spread: float = param(0.1, "--radius-spread", 1.0, "particle radii uniform in r (1 +- spread) (default 0.1)", kind="nonnegative",
-                                 group="soil")  # fmt: skip
-    soil_density_kg_m3: float = param(2650.0, "--soil-density", 1.0, "particle density [kg/m^3] (default 2650)", kind="positive", group="soil")
-    soil_youngs_modulus_Pa: float = param(1e7, "--soil-youngs-mpa", MPA, "particle Young's modulus [MPa] (default 10)", kind="positive",
-                                          group="soil")  # fmt: skip
-    soil_friction: float = param(0.5, "--soil-friction", 1.0, "particle-particle and particle-wall friction (default 0.5)", kind="nonnegative",
-                                 group="soil")  # fmt: skip
-    soil_rolling_friction: float = param(0.1, "--soil-rolling", 1.0, "rolling resistance mu_r (default 0.1)", kind="nonnegative", group="soil")
-    soil_restitution: float = param(0.5, "--soil-restitution", 1.0, "restitution of particle contacts (default 0.5)", kind="positive",
-                                    group="soil")  # fmt: skip
-    film_friction: float = param(0.4, "--film-friction", 1.0, "film-soil friction mu (default 0.4)", kind="nonnegative", group="soil")
-    film_cohesion_J_m3: float = param(0.0, "--film-adhesion", 1.0, "film-soil adhesion, linear cohesion energy density [J/m^3] (default 0)",
-                                      kind="nonnegative", group="soil")  # fmt: skip
     speedup: float = param(1.0, "--speedup", 1.0, "speed-up over --pull-speed-mm-s (default 1)", kind="positive", group="numerics")
     mass_scale: float = param(100.0, "--mass-scale", 1.0, "strip node mass scaling (default 100; see docs/soil.md)", kind="positive",
                               group="numerics")  # fmt: skip
@@ -91,13 +77,8 @@ class PulloutConfig(FilmRunConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        for name in ("strip_width_m", "buried_length_m", "free_length_m", "depth_m", "base_depth_m", "pull_speed_m_s", "max_displacement_m",
-                     "particle_radius_m", "soil_density_kg_m3", "soil_youngs_modulus_Pa"):  # fmt: skip
+        for name in ("strip_width_m", "buried_length_m", "free_length_m", "depth_m", "base_depth_m", "pull_speed_m_s", "max_displacement_m"):
             require_finite_positive(name, getattr(self, name))
-        require_range("radius_spread", self.radius_spread, 0.0, 0.5, hi_open=True)
-        require_range("soil_restitution", self.soil_restitution, 0.0, 1.0, lo_open=True)
-        for name in ("soil_friction", "soil_rolling_friction", "film_friction", "film_cohesion_J_m3"):
-            require_range(name, getattr(self, name), 0.0, 1e12 if name == "film_cohesion_J_m3" else 100.0)
         if self.strip_width_m < 2 * self.spacing_m or self.buried_length_m < 2 * self.spacing_m:
             raise InputError(f"the strip must be at least 2 spacings ({2 * self.spacing_m:g} m) wide and long")
         for name in ("depth_m", "base_depth_m"):
@@ -106,23 +87,10 @@ class PulloutConfig(FilmRunConfig):
 
     # -- the scene ------------------------------------------------------------------------------
 
-    def soil_parts(self):
-        from ..soil import ContactPair, SoilMaterial
-
-        material = SoilMaterial(self.soil_density_kg_m3, self.soil_youngs_modulus_Pa, 0.3)
-        pair = ContactPair(self.soil_restitution, self.soil_friction, self.soil_rolling_friction)
-        film_pair = ContactPair(restitution=0.3, friction=self.film_friction, rolling_friction=self.soil_rolling_friction,
-                                cohesion_J_m3=self.film_cohesion_J_m3)  # fmt: skip
-        return material, pair, film_pair
-
     @property
     def bin_m(self) -> tuple:
         """(length, width) of the bin's inside [m]."""
         return self.buried_length_m + BACK_GAP_M, self.strip_width_m + 2 * SIDE_GAP_M
-
-    @property
-    def r_max_m(self) -> float:
-        return self.particle_radius_m * (1.0 + self.radius_spread)
 
     @property
     def slot_m(self) -> float:

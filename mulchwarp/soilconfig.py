@@ -1,0 +1,56 @@
+"""The soil's inputs, shared by the soil protocols (pull-out, repose, ...): one set of fields, one set of flags."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from .errors import require_finite_positive, require_range
+from .fields import MM, MPA, param
+
+
+@dataclasses.dataclass(frozen=True)
+class SoilFields:
+    """Soil particles, their contact pairs and the film-soil pair (SI); mixed into a protocol's config."""
+
+    soil_cohesion_J_m3: float = param(0.0, "--soil-cohesion", 1.0, "particle-particle linear cohesion energy density [J/m^3] (default 0)",
+                                      kind="nonnegative", group="soil")  # fmt: skip
+    particle_radius_m: float = param(1.5e-3, "--particle-radius-mm", MM, "mean soil particle radius [mm] (default 1.5)", kind="positive",
+                                     group="soil")  # fmt: skip
+    radius_spread: float = param(0.1, "--radius-spread", 1.0, "particle radii uniform in r (1 +- spread) (default 0.1)", kind="nonnegative",
+                                 group="soil")  # fmt: skip
+    soil_density_kg_m3: float = param(2650.0, "--soil-density", 1.0, "particle density [kg/m^3] (default 2650)", kind="positive", group="soil")
+    soil_youngs_modulus_Pa: float = param(1e7, "--soil-youngs-mpa", MPA, "particle Young's modulus [MPa] (default 10)", kind="positive",
+                                          group="soil")  # fmt: skip
+    soil_friction: float = param(0.5, "--soil-friction", 1.0, "particle-particle and particle-wall friction (default 0.5)", kind="nonnegative",
+                                 group="soil")  # fmt: skip
+    soil_rolling_friction: float = param(0.1, "--soil-rolling", 1.0, "rolling resistance mu_r (default 0.1)", kind="nonnegative", group="soil")
+    soil_restitution: float = param(0.5, "--soil-restitution", 1.0, "restitution of particle contacts (default 0.5)", kind="positive",
+                                    group="soil")  # fmt: skip
+    film_friction: float = param(0.4, "--film-friction", 1.0, "film-soil friction mu (default 0.4)", kind="nonnegative", group="soil")
+    film_cohesion_J_m3: float = param(0.0, "--film-adhesion", 1.0, "film-soil adhesion, linear cohesion energy density [J/m^3] (default 0)",
+                                      kind="nonnegative", group="soil")  # fmt: skip
+
+    def __post_init__(self):
+        super().__post_init__()
+        for name in ("particle_radius_m", "soil_density_kg_m3", "soil_youngs_modulus_Pa"):
+            require_finite_positive(name, getattr(self, name))
+        require_range("radius_spread", self.radius_spread, 0.0, 0.5, hi_open=True)
+        require_range("soil_restitution", self.soil_restitution, 0.0, 1.0, lo_open=True)
+        for name in ("soil_friction", "soil_rolling_friction", "film_friction"):
+            require_range(name, getattr(self, name), 0.0, 100.0)
+        for name in ("film_cohesion_J_m3", "soil_cohesion_J_m3"):
+            require_range(name, getattr(self, name), 0.0, 1e12, "J/m^3")
+
+    def soil_parts(self):
+        """(SoilMaterial, soil-soil and soil-body ContactPair, soil-film ContactPair) of these inputs."""
+        from .soil import ContactPair, SoilMaterial
+
+        material = SoilMaterial(self.soil_density_kg_m3, self.soil_youngs_modulus_Pa, 0.3)
+        pair = ContactPair(self.soil_restitution, self.soil_friction, self.soil_rolling_friction, self.soil_cohesion_J_m3)
+        film_pair = ContactPair(restitution=0.3, friction=self.film_friction, rolling_friction=self.soil_rolling_friction,
+                                cohesion_J_m3=self.film_cohesion_J_m3)  # fmt: skip
+        return material, pair, film_pair
+
+    @property
+    def r_max_m(self) -> float:
+        return self.particle_radius_m * (1.0 + self.radius_spread)

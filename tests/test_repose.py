@@ -1,0 +1,49 @@
+"""Angle of repose (lifting cylinder): the heap fit, and the trends with friction and rolling resistance, on a small tube."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from mulchwarp.protocols import repose
+
+SMALL = dict(cylinder_diameter_m=0.016, fill_height_m=0.02, lift_speed_m_s=0.05, settle_time_s=0.15, frames=30)
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("MULCHWARP_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "mulchwarp-cache"))
+
+
+def test_the_fit_recovers_the_angle_of_a_cone():
+    # particles on the surface of a cone of 30 degrees (and under it): the fitted angle is the cone's
+    rng = np.random.default_rng(0)
+    r = 1e-3
+    rho = rng.uniform(0.0, 0.04, 6000)
+    phi = rng.uniform(0.0, 2 * math.pi, 6000)
+    top = (0.04 - rho) * math.tan(math.radians(30.0))
+    z = rng.uniform(0.0, 1.0, 6000) ** 0.2 * top - r  # denser near the surface
+    pos = np.stack([rho * np.cos(phi), rho * np.sin(phi), np.maximum(z, r)], axis=1)
+    fit = repose.repose_angle(pos, np.full(len(pos), r))
+    assert fit["angle_deg"] == pytest.approx(30.0, abs=2.0)
+
+
+def _angle(tmp_path, name, **kw):
+    summary = repose.run(repose.ReposeConfig(**SMALL, **kw), out_dir=tmp_path / name, progress=False, write_usd=False)
+    return summary
+
+
+def test_rolling_resistance_and_friction_steepen_the_heap(tmp_path):
+    low = _angle(tmp_path, "low", soil_rolling_friction=0.05)
+    high = _angle(tmp_path, "high", soil_rolling_friction=0.4)
+    slippery = _angle(tmp_path, "slippery", soil_friction=0.1, soil_rolling_friction=0.4)
+    assert high["angle_deg"] > low["angle_deg"] + 3.0
+    assert high["angle_deg"] > slippery["angle_deg"] + 3.0
+    on_disk = json.loads((tmp_path / "high" / "summary.json").read_text())
+    assert on_disk["angle_deg"] == high["angle_deg"]
+    for name in ("curve.csv", "profile.png", "config.resolved.json"):
+        assert (tmp_path / "high" / name).is_file()
+    assert high["max_soil_body_overlap_ratio"] < 0.1
