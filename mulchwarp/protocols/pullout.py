@@ -300,7 +300,8 @@ def summarize(setup: PulloutSetup, result, resolved: dict, reference, out: Path)
     tail = result.column("strip_tail_x_m")
     outcome = "torn" if result.message.startswith("torn") else "slid out" if result.message.startswith("slid") else "still in"
     summary = {
-        **common_summary(result, model, peak, resolved, out),
+        # the strip slides as a whole: its kinetic / elastic energy is no quasi-static indicator here (reported, not warned)
+        **common_summary(result, model, peak, resolved, out, warn=False),
         "peak_force_N": peak,
         "displacement_at_peak_m": float(d[ipk]) if d.size else 0.0,
         "outcome": outcome,
@@ -329,9 +330,11 @@ def write_pictures(setup: PulloutSetup, result, summary: dict, out: Path, refere
     cfg = setup.config
     title = f"pull-out: {cfg.strip_width_m * 1e3:g} x {cfg.buried_length_m * 1e3:g} mm strip under {summary['cover_m'] * 1e3:.1f} mm of soil"
     ann = [(f"peak {summary['peak_force_N']:.3g} N", summary["displacement_at_peak_m"], summary["peak_force_N"])]
-    extra = {"soil on the strip (against the pull)": (d, result.column("force_anchor_N"))}
+    extra = {"soil and slot on the strip (against the pull)": (d, result.column("force_anchor_N"))}
     if summary.get("theory_force_N"):
-        extra["2 mu sigma_v A"] = (np.array([0.0, float(d.max())]), np.full(2, summary["theory_force_N"]))
+        tail = result.column("strip_tail_x_m")
+        left = np.clip(1.0 - (tail - tail[0]) / cfg.buried_length_m, 0.0, 1.0)  # the buried area left as the strip comes out
+        extra["2 mu sigma_v A (area still buried)"] = (d, summary["theory_force_N"] * left)
     ref = None if reference is None else (reference.displacement_m, reference.force_N)
     plot_curve(out / "curve.png", d, f, title, ann, ref, ylabel="pull force [N]", extra=extra)
     if result.frames:
