@@ -78,6 +78,7 @@ class ProtocolSpec:
         pace_max: adaptive loading (:class:`LoadPacer`): while the film is far from failure the
             clamps and bodies move up to this many times faster than their velocities here
             (1: constant speed).
+        usd_soil_every: write every n-th soil particle to the USD (and so to the VTK export).
         initial_state: the State the run starts from (a prepared scene, e.g. a film buried in a
             settled bed; its clock at 0); default the model's rest state.
         anchor_clamp may be None when the soil holds the film (pull-out): ``force_anchor_N`` is
@@ -108,6 +109,7 @@ class ProtocolSpec:
     body_velocity_m_s: dict = dataclasses.field(default_factory=dict)
     pace_max: float = 1.0
     initial_state: object = None
+    usd_soil_every: int = 1
 
     def _anchor_velocity(self) -> np.ndarray:
         return np.zeros(3) if self.anchor_clamp is None else np.asarray(self.clamp_velocity_m_s[self.anchor_clamp], float)
@@ -320,7 +322,8 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
     keeper = FrameKeeper(solver, usd_every)
     observers: list = [CsvObserver(out_dir / "curve.csv", columns), keeper]
     if usd_path is not None:
-        observers.append(UsdObserver(UsdRunWriter(usd_path, model, 1.0 / frame_time_s, usd_metadata, display_width_m=usd_display_width_m), keeper, spec))
+        observers.append(UsdObserver(UsdRunWriter(usd_path, model, 1.0 / frame_time_s, usd_metadata, display_width_m=usd_display_width_m,
+                                                  soil_every=spec.usd_soil_every), keeper, spec))
     bar = None
     if progress is not False:
         bar = ProgressObserver(spec.name, total_steps, terminal=sys.stderr.isatty() if progress is None else True)

@@ -30,8 +30,15 @@ class SoilFields:
     film_cohesion_J_m3: float = param(0.0, "--film-adhesion", 1.0, "film-soil adhesion, linear cohesion energy density [J/m^3] (default 0)",
                                       kind="nonnegative", group="soil")  # fmt: skip
 
+    usd_soil_every: int = param(1, "--usd-soil-every", None, "write every n-th soil particle to the USD and VTK (default 1: all)", kind="int",
+                                group="numerics")  # fmt: skip
+
     def __post_init__(self):
         super().__post_init__()
+        if not isinstance(self.usd_soil_every, int) or isinstance(self.usd_soil_every, bool) or self.usd_soil_every < 1:
+            from .errors import InputError
+
+            raise InputError(f"usd_soil_every must be an integer >= 1, got {self.usd_soil_every!r}")
         for name in ("particle_radius_m", "soil_density_kg_m3", "soil_youngs_modulus_Pa"):
             require_finite_positive(name, getattr(self, name))
         require_range("radius_spread", self.radius_spread, 0.0, 0.5, hi_open=True)

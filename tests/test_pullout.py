@@ -31,7 +31,7 @@ def shallow(tmp_path_factory):
     mp = pytest.MonkeyPatch()
     mp.setenv("MULCHWARP_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "mulchwarp-cache"))
     out = tmp_path_factory.mktemp("pullout") / "shallow"
-    summary = pullout.run(pullout.PulloutConfig(depth_m=0.004, **SMALL), out_dir=out, progress=False)
+    summary = pullout.run(pullout.PulloutConfig(depth_m=0.004, usd_soil_every=2, **SMALL), out_dir=out, progress=False)
     mp.undo()
     return out, summary
 
@@ -46,7 +46,7 @@ def test_pullout_writes_a_run_folder_that_replot_inspect_and_export_read(shallow
     from mulchwarp.usd import read_run_usd
 
     run = read_run_usd(out)
-    assert run.soil_pos_m is not None and run.soil_pos_m.shape[1] == summary["soil_particles"]
+    assert run.soil_pos_m is not None and run.soil_pos_m.shape[1] == (summary["soil_particles"] + 1) // 2  # every 2nd particle
     assert run.frame_count >= 2
     env = {"MULCHWARP_CACHE_DIR": str(Path(str(out)).parent.parent / "mulchwarp-cache")}
     import os

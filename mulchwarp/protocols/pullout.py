@@ -99,7 +99,7 @@ class PulloutConfig(SoilFields, FilmRunConfig):
 
     def prep_key(self) -> str:
         """A hash of every input the prepared (settled) state depends on."""
-        skip = {"pull_speed_m_s", "max_displacement_m", "frames", "usd_every", "usd_display_width_m", "pace_max", "speedup", "dt_s"}
+        skip = {"pull_speed_m_s", "max_displacement_m", "frames", "usd_every", "usd_soil_every", "usd_display_width_m", "pace_max", "speedup", "dt_s"}
         data = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in skip}
         from .. import __version__
 
@@ -277,6 +277,7 @@ def build(config: PulloutConfig | None = None, log=print) -> PulloutSetup:
         stop_rule=PulloutStop(length, pull_nodes, tail),
         stop_every_row=True,
         initial_state=state,
+        usd_soil_every=cfg.usd_soil_every,
     )
     setup = ProtocolSetup(cfg, film, model, solver, control, spec)
     setup.burial = dict(info, strip_height_m=z_film, front_x_m=length)

@@ -153,6 +153,7 @@ def build(config: ReposeConfig | None = None) -> ProtocolSetup:
         load_body="tube",
         body_velocity_m_s={"tube": (0.0, 0.0, speed)},
         initial_state=state,
+        usd_soil_every=cfg.usd_soil_every,
     )
     setup = ProtocolSetup(cfg, None, model, solver, control, spec)
     setup.rows_per_s = rows_per_s
@@ -169,7 +170,7 @@ def _settled_fill(cfg, model, solver, dt):
     from ..checkpoint import load_checkpoint, save_checkpoint
     from ..soilbed import BedSpec, settle
 
-    skip = {"lift_speed_m_s", "frames", "usd_every", "usd_display_width_m", "speedup", "settle_time_s"}
+    skip = {"lift_speed_m_s", "frames", "usd_every", "usd_soil_every", "usd_display_width_m", "speedup", "settle_time_s"}
     data = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name not in skip}
     code = hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in (soil, soilbed, kernels.soil, kernels.contact))
                           + Path(__file__).read_bytes()).hexdigest()  # fmt: skip
