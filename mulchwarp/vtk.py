@@ -39,32 +39,36 @@ def export_vtk(run_dir, out_dir=None) -> Path:
     base = run_dir if run_dir.is_dir() else run_dir.parent
     out = Path(out_dir) if out_dir else base / "vtk"
     out.mkdir(parents=True, exist_ok=True)
+    has_film = run.node_pos_m.shape[1] > 0 and run.facet_nodes.size > 0  # a soil-only run (repose) has none
     rest = run.node_pos_m[0].astype(np.float64)
     facets = run.facet_nodes
-    # the bonds of each facet edge, to give a facet the largest strain of its bonds
-    key = {tuple(sorted(b)): i for i, b in enumerate(run.bond_nodes.tolist())}
-    facet_bonds = np.array([[key[tuple(sorted((f[0], f[1])))], key[tuple(sorted((f[1], f[2])))], key[tuple(sorted((f[2], f[0])))]]
-                            for f in facets.tolist()], dtype=np.int64)  # fmt: skip
+    facet_bonds = None
+    if has_film:
+        # the bonds of each facet edge, to give a facet the largest strain of its bonds
+        key = {tuple(sorted(b)): i for i, b in enumerate(run.bond_nodes.tolist())}
+        facet_bonds = np.array([[key[tuple(sorted((f[0], f[1])))], key[tuple(sorted((f[1], f[2])))], key[tuple(sorted((f[2], f[0])))]]
+                                for f in facets.tolist()], dtype=np.int64)  # fmt: skip
     entries = []
     for k in range(run.frame_count):
-        pos = run.node_pos_m[k].astype(np.float64)
-        intact = run.bond_intact[k]
-        strain = run.bond_strain[k].astype(np.float64)
-        facet_intact = intact[facet_bonds].all(axis=1)
-        mesh = meshio.Mesh(
-            points=pos,
-            cells=[("triangle", facets.astype(np.int64)), ("line", run.bond_nodes.astype(np.int64))],
-            point_data={"displacement_m": pos - rest},
-            cell_data={
-                "strain": [strain[facet_bonds].max(axis=1), strain],
-                "intact": [facet_intact.astype(np.int32), intact.astype(np.int32)],
-            },
-        )
-        name = f"frame_{k:05d}.vtu"
-        tmp = out / f".{name}.tmp.vtu"
-        meshio.write(tmp, mesh, file_format="vtu")
-        os.replace(tmp, out / name)
-        entries.append((float(run.time_s[k]), name, 0))
+        if has_film:
+            pos = run.node_pos_m[k].astype(np.float64)
+            intact = run.bond_intact[k]
+            strain = run.bond_strain[k].astype(np.float64)
+            facet_intact = intact[facet_bonds].all(axis=1)
+            mesh = meshio.Mesh(
+                points=pos,
+                cells=[("triangle", facets.astype(np.int64)), ("line", run.bond_nodes.astype(np.int64))],
+                point_data={"displacement_m": pos - rest},
+                cell_data={
+                    "strain": [strain[facet_bonds].max(axis=1), strain],
+                    "intact": [facet_intact.astype(np.int32), intact.astype(np.int32)],
+                },
+            )
+            name = f"frame_{k:05d}.vtu"
+            tmp = out / f".{name}.tmp.vtu"
+            meshio.write(tmp, mesh, file_format="vtu")
+            os.replace(tmp, out / name)
+            entries.append((float(run.time_s[k]), name, 0))
         if run.soil_pos_m is not None:
             sp = run.soil_pos_m[k].astype(np.float64)
             smesh = meshio.Mesh(points=sp, cells=[("vertex", np.arange(len(sp), dtype=np.int64).reshape(-1, 1))],

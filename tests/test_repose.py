@@ -31,14 +31,13 @@ def test_the_fit_recovers_the_angle_of_a_cone():
     assert fit["angle_deg"] == pytest.approx(30.0, abs=2.0)
 
 
-def _angle(tmp_path, name, **kw):
-    summary = repose.run(repose.ReposeConfig(**SMALL, **kw), out_dir=tmp_path / name, progress=False, write_usd=False)
-    return summary
+def _angle(tmp_path, name, usd=False, **kw):
+    return repose.run(repose.ReposeConfig(**SMALL, **kw), out_dir=tmp_path / name, progress=False, write_usd=usd)
 
 
 def test_rolling_resistance_and_friction_steepen_the_heap(tmp_path):
     low = _angle(tmp_path, "low", soil_rolling_friction=0.05)
-    high = _angle(tmp_path, "high", soil_rolling_friction=0.4)
+    high = _angle(tmp_path, "high", usd=True, soil_rolling_friction=0.4)
     slippery = _angle(tmp_path, "slippery", soil_friction=0.1, soil_rolling_friction=0.4)
     assert high["angle_deg"] > low["angle_deg"] + 3.0
     assert high["angle_deg"] > slippery["angle_deg"] + 3.0
@@ -47,3 +46,12 @@ def test_rolling_resistance_and_friction_steepen_the_heap(tmp_path):
     for name in ("curve.csv", "profile.png", "config.resolved.json"):
         assert (tmp_path / "high" / name).is_file()
     assert high["max_soil_body_overlap_ratio"] < 0.1
+    # a soil-only run folder: the USD holds the soil and the tube; VTK export writes the soil
+    from mulchwarp.usd import read_run_usd
+    from mulchwarp.vtk import export_vtk
+
+    run = read_run_usd(tmp_path / "high")
+    assert run.soil_pos_m.shape[1] == high["particles"] + high["base_particles"] and run.node_pos_m.shape[1] == 0
+    export_vtk(tmp_path / "high")
+    assert sorted((tmp_path / "high" / "vtk").glob("soil_*.vtu")) and not sorted((tmp_path / "high" / "vtk").glob("frame_*.vtu"))
+    assert (tmp_path / "high" / "side.png").is_file()
