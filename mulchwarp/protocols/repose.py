@@ -4,8 +4,8 @@ A steel tube (``--cylinder-mm`` 30 inner diameter, 2 mm wall) stands on the floo
 with the soil-wall friction and rolling resistance); particles are rained into it to
 ``--fill-mm`` (40) and settle. Then the tube is lifted at ``--lift-speed-mm-s`` (20): the
 soil flows out and forms a heap. When the tube has cleared the heap, the run goes on until
-the heap is at rest (``--settle-ms``, 300 ms at most, stopping earlier when the mean
-kinetic energy per particle falls below 1e-4 m g r).
+the heap is at rest (the mean kinetic energy per particle below 1e-4 m g r) or for
+``--settle-ms`` (300) after the tube cleared it, whichever comes first.
 
 The angle: the heap's surface is the highest particle top in rings of one particle
 diameter around the tube's axis; a straight line fitted to that profile between 20 % and
@@ -148,7 +148,7 @@ def build(config: ReposeConfig | None = None) -> ProtocolSetup:
         dense_until_elongation=0.0,
         columns={"heap_height_m": lambda ctx: float(np.max(ctx.state.soil_pos.numpy()[~fixed, 2] + radii[~fixed])),
                  "tube_bottom_z_m": lambda ctx: float(ctx.state.body_pivot.numpy()[1, 2])},  # fmt: skip
-        stop_rule=HeapAtRest(bottom, model, cfg.gravity_m_s2),
+        stop_rule=HeapAtRest(bottom, model, cfg.gravity_m_s2, cfg.settle_time_s),
         stop_every_row=True,
         load_body="tube",
         body_velocity_m_s={"tube": (0.0, 0.0, speed)},
@@ -201,20 +201,30 @@ def _settled_fill(cfg, model, solver, dt):
 
 
 class HeapAtRest:
-    """Stop rule: the tube has cleared the heap and the heap is at rest (mean KE per particle < 1e-4 m g r)."""
+    """Stop rule: the tube has cleared the heap, and the heap is at rest (mean kinetic energy per particle below
+    1e-4 m g r) or ``settle_time_s`` has passed since the tube cleared it (a few grains may roll on for long)."""
 
-    def __init__(self, tube_bottom_m: float, model, gravity: float):
+    def __init__(self, tube_bottom_m: float, model, gravity: float, settle_time_s: float):
         self.tube_bottom_m = tube_bottom_m
         soil = model.soil
         self.free = ~soil.soil.fixed
         self.scale = float(np.mean(soil.mass_np) * gravity * np.mean(soil.radius_np)) * int(self.free.sum())
+        self.settle_time_s = settle_time_s
+        self.cleared_at_s = None
 
     def __call__(self, ctx) -> str | None:
         st = ctx.state
         bottom = self.tube_bottom_m + float(st.body_pivot.numpy()[1, 2])  # the tube's bottom rose with its pivot
         top = float(np.max(st.soil_pos.numpy()[self.free, 2]))
-        if bottom > top + 0.5e-3 and ctx.measurement.soil["kinetic_energy_J"] < 1e-4 * self.scale:
+        if bottom <= top + 0.5e-3:
+            return None
+        t = ctx.measurement.time_s
+        if self.cleared_at_s is None:
+            self.cleared_at_s = t
+        if ctx.measurement.soil["kinetic_energy_J"] < 1e-4 * self.scale:
             return "the heap is at rest"
+        if t - self.cleared_at_s >= self.settle_time_s:
+            return f"{self.settle_time_s * 1e3:g} ms after the tube cleared the heap"
         return None
 
 
