@@ -70,7 +70,8 @@ class ProtocolSpec:
             ``dense_factor`` times more often (for the initial-stiffness fit; not USD frames).
         columns: CSV columns after the base ones, with functions (FrameContext) -> float.
         stop_rule: (FrameContext) -> str | None, a message when the test is over; checked when the
-            broken-bond count changes (every row once bonds broke, with ``stop_every_row``).
+            broken-bond count changes (every row once bonds broke, with ``stop_every_row``; every row
+            from the start with ``stop_without_breaks`` too: a heap at rest, a strip slid out).
             Default: the pull and anchor clamps are no longer joined.
         load_body: a body that loads the film instead of the pull clamp (a probe, a tine): the
             displacement is its travel, the force the film's resistance along its motion
@@ -105,6 +106,7 @@ class ProtocolSpec:
     columns: dict = dataclasses.field(default_factory=dict)
     stop_rule: object = None
     stop_every_row: bool = False
+    stop_without_breaks: bool = False
     load_body: str | None = None
     body_velocity_m_s: dict = dataclasses.field(default_factory=dict)
     pace_max: float = 1.0
@@ -385,7 +387,7 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
             ctx.peak_force_N = peak_force
             if nbroken and first_break is None:
                 first_break = _first_break(model, state, broken_step, dt)
-            if (nbroken != broken_prev or (spec.stop_every_row and nbroken)) and stop_at_step is None:
+            if (nbroken != broken_prev or (spec.stop_every_row and (nbroken or spec.stop_without_breaks))) and stop_at_step is None:
                 reason = stop_rule(ctx)
                 if reason:
                     separation_elongation = elong

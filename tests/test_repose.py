@@ -39,6 +39,7 @@ def test_rolling_resistance_and_friction_steepen_the_heap(tmp_path):
     low = _angle(tmp_path, "low", soil_rolling_friction=0.05)
     high = _angle(tmp_path, "high", usd=True, soil_rolling_friction=0.4)
     slippery = _angle(tmp_path, "slippery", soil_friction=0.1, soil_rolling_friction=0.4)
+    assert high["status"] == "separated" and ("at rest" in high["message"] or "after the tube cleared" in high["message"])  # it stopped
     assert high["angle_deg"] > low["angle_deg"] + 3.0
     assert high["angle_deg"] > slippery["angle_deg"] + 3.0
     on_disk = json.loads((tmp_path / "high" / "summary.json").read_text())

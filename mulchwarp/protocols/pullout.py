@@ -276,6 +276,7 @@ def build(config: PulloutConfig | None = None, log=print) -> PulloutSetup:
         columns={"strip_tail_x_m": lambda ctx: float(ctx.node_pos_m[tail, 0].mean())},
         stop_rule=PulloutStop(length, pull_nodes, tail),
         stop_every_row=True,
+        stop_without_breaks=True,
         initial_state=state,
         usd_soil_every=cfg.usd_soil_every,
     )

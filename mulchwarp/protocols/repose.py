@@ -150,6 +150,7 @@ def build(config: ReposeConfig | None = None) -> ProtocolSetup:
                  "tube_bottom_z_m": lambda ctx: float(ctx.state.body_pivot.numpy()[1, 2])},  # fmt: skip
         stop_rule=HeapAtRest(bottom, model, cfg.gravity_m_s2, cfg.settle_time_s),
         stop_every_row=True,
+        stop_without_breaks=True,
         load_body="tube",
         body_velocity_m_s={"tube": (0.0, 0.0, speed)},
         initial_state=state,
