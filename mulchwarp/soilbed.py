@@ -273,3 +273,75 @@ def pour_bed(spec: BedSpec | None = None, device=None, progress=None) -> SoilBed
     stats.update(info)
     stats["max_overlap_ratio"] = float(solver.measure(state, control).soil["max_pair_overlap_ratio"])
     return SoilBed(x, radii, spec, stats)
+
+
+# -- prepared scenes (a bed with a film or a tube in it, settled once and cached) -------------------------
+
+
+def cache_dir() -> Path:
+    """Where prepared scenes are kept: ``MULCHWARP_CACHE_DIR``, default ``~/.cache/mulchwarp``."""
+    import os
+
+    return Path(os.environ.get("MULCHWARP_CACHE_DIR", Path.home() / ".cache" / "mulchwarp"))
+
+
+def scene_key(cfg, skip: set, module_file: str) -> str:
+    """A hash of ``cfg``'s fields (but ``skip``), of the soil code and of the protocol module ``module_file``."""
+    import hashlib
+
+    from . import __version__, kernels, soil
+
+    data = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name not in skip}
+    this = Path(__file__)
+    code = hashlib.sha256(b"".join(Path(m).read_bytes() for m in (soil.__file__, this, kernels.soil.__file__, kernels.contact.__file__,
+                                                                 module_file))).hexdigest()  # fmt: skip
+    return hashlib.sha256(json.dumps({"v": __version__, "code": code, "cfg": data}, sort_keys=True, default=str).encode()).hexdigest()[:20]
+
+
+def reset_clock(state) -> None:
+    """Set a prepared state's clock and step count to 0 and clear its impulse sums (a run starts from it)."""
+    state.sim_time.zero_()
+    state.sim_step.zero_()
+    for attr in ("_soil_measured_at_s", "_contact_measured_at_s"):
+        if hasattr(state, attr):
+            delattr(state, attr)
+    for name in ("soil_body_impulse", "soil_body_angular_impulse", "body_impulse_sum", "body_angular_impulse_sum"):
+        if hasattr(state, name):
+            getattr(state, name).zero_()
+
+
+def load_prepared(path, model):
+    """(state, control, info) of a cached prepared scene, or None if there is none or it does not fit the model."""
+    from .checkpoint import load_checkpoint
+
+    path = Path(path)
+    if not path.exists():
+        return None
+    try:
+        state, control = load_checkpoint(path, model)
+        with np.load(path, allow_pickle=False) as z:
+            info = json.loads(str(z["meta"]))["metadata"]
+        return state, control, info
+    except InputError:
+        return None  # a stale or foreign file: prepare again
+
+
+def settle_and_keep(path, model, solver, spec: BedSpec, what: str, log=print, measure: bool = True) -> tuple:
+    """Settle a fresh state of ``model`` (damping 0.3 on film and soil meanwhile), measure the bed, reset the
+    clock and keep it at ``path``; returns (state, control, info)."""
+    from .checkpoint import save_checkpoint
+
+    state, control = model.state(), model.control()
+    damping, soil_damping = solver.damping, solver.soil.damping
+    solver.set_damping(0.3, 0.3)
+    log(f"{what} ({model.soil.count} particles, {model.node_count} nodes); kept for reruns in {path.parent}")
+    info = settle(model, solver, state, control, spec, progress=None, what=what)
+    solver.set_damping(damping, soil_damping)
+    if measure:  # a bed in spec's box [0, L] x [0, W]
+        x = state.soil_pos.numpy()
+        free = ~model.soil.soil.fixed
+        info.update(measure_bed(x[free], model.soil.radius_np[free], spec))
+    reset_clock(state)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(path, state, control, metadata=info)
+    return state, control, info

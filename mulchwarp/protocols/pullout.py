@@ -31,10 +31,7 @@ measured in the settled cover.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -98,17 +95,11 @@ class PulloutConfig(SoilFields, FilmRunConfig):
         return self.particle_radius_m * (1.0 - self.radius_spread)
 
     def prep_key(self) -> str:
-        """A hash of every input the prepared (settled) state depends on."""
+        """A hash of every input the prepared (settled) state depends on, and of the code that makes it."""
+        from ..soilbed import scene_key
+
         skip = {"pull_speed_m_s", "max_displacement_m", "frames", "usd_every", "usd_soil_every", "usd_display_width_m", "pace_max", "speedup", "dt_s"}
-        data = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in skip}
-        from .. import __version__
-
-        # the code that makes the prepared state: its source is part of the key
-        from .. import kernels, soil, soilbed
-
-        code = hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in (soil, soilbed, kernels.soil, kernels.contact))
-                              + Path(__file__).read_bytes()).hexdigest()  # fmt: skip
-        return hashlib.sha256(json.dumps({"v": __version__, "code": code, "cfg": data}, sort_keys=True, default=str).encode()).hexdigest()[:20]
+        return scene_key(self, skip, __file__)
 
 
 def _base_bed(cfg: PulloutConfig):
@@ -159,55 +150,22 @@ def _scene(cfg: PulloutConfig, base_positions, base_radii):
     return film, builder, z_film, end
 
 
-def _cache_dir() -> Path:
-    return Path(os.environ.get("MULCHWARP_CACHE_DIR", Path.home() / ".cache" / "mulchwarp"))
-
-
 def prepared_state(cfg: PulloutConfig, model, solver, base_bed, log=print):
     """The settled burial (film on the base, cover rained over it, settled with the clamp held), cached on disk.
 
     Returns (state, control, info) with the clock at 0.
     """
-    from ..checkpoint import load_checkpoint, save_checkpoint
-    from ..soilbed import BedSpec, measure_bed, settle
+    from ..soilbed import BedSpec, cache_dir, load_prepared, settle_and_keep
 
-    path = _cache_dir() / f"pullout_{cfg.prep_key()}.npz"
-    if path.exists():
-        try:
-            state, control = load_checkpoint(path, model)
-            import numpy as _np
-
-            with _np.load(path, allow_pickle=False) as z:
-                info = json.loads(str(z["meta"]))["metadata"]
-            return state, control, info
-        except InputError:
-            pass  # a stale or foreign file: prepare again
-    state, control = model.state(), model.control()
+    path = cache_dir() / f"pullout_{cfg.prep_key()}.npz"
+    kept = load_prepared(path, model)
+    if kept is not None:
+        return kept
     material, pair, _ = cfg.soil_parts()
     length, width = cfg.bin_m
     spec = BedSpec(length, width, cfg.depth_m, cfg.particle_radius_m, cfg.radius_spread, material, pair, pair, settle_time_s=0.6)
-    damping = solver.damping
-    solver.set_damping(0.3, 0.3)  # settle faster; the pull runs with the configured damping
-    log(f"pullout: burying the strip ({model.soil.count} particles, {model.node_count} nodes); this is cached for reruns")
-    info = settle(model, solver, state, control, spec, progress=None, what="burying")
-    solver.set_damping(damping, 0.0)
-    x = state.soil_pos.numpy()
-    cover = x[:, 2] > 0  # the bed above the floor
-    info.update(measure_bed(x[cover], model.soil.radius_np[cover], spec))
+    state, control, info = settle_and_keep(path, model, solver, spec, "pullout: burying the strip", log)
     info["base_bed"] = {k: v for k, v in base_bed.stats.items() if k != "core_box_m"}
-    # the clock starts at 0 for the pull; measure clocks too
-    state.sim_time.zero_()
-    state.sim_step.zero_()
-    for attr in ("_soil_measured_at_s", "_contact_measured_at_s"):
-        if hasattr(state, attr):
-            delattr(state, attr)
-    state.soil_body_impulse.zero_()
-    state.soil_body_angular_impulse.zero_()
-    if hasattr(state, "body_impulse_sum"):
-        state.body_impulse_sum.zero_()
-        state.body_angular_impulse_sum.zero_()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(path, state, control, metadata=info)
     return state, control, info
 
 
@@ -235,9 +193,9 @@ def build(config: PulloutConfig | None = None, log=print) -> PulloutSetup:
     from ..solver import Solver
     from ..forces import BondForces
 
-    bed_path = _cache_dir() / f"pullout_base_{cfg.prep_key()}.npz"
-    from ..soilbed import load_bed
+    from ..soilbed import cache_dir, load_bed
 
+    bed_path = cache_dir() / f"pullout_base_{cfg.prep_key()}.npz"
     if bed_path.exists():
         base = load_bed(bed_path)
     else:

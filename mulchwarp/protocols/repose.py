@@ -163,41 +163,17 @@ def build(config: ReposeConfig | None = None) -> ProtocolSetup:
 
 def _settled_fill(cfg, model, solver, dt):
     """The fill settled in the standing tube (clock reset to 0), cached under a hash of the inputs."""
-    import hashlib
-    import json
-    import os
-
-    from .. import __version__, kernels, soil, soilbed
-    from ..checkpoint import load_checkpoint, save_checkpoint
-    from ..soilbed import BedSpec, settle
+    from ..soilbed import BedSpec, cache_dir, load_prepared, scene_key, settle_and_keep
 
     skip = {"lift_speed_m_s", "frames", "usd_every", "usd_soil_every", "usd_display_width_m", "speedup", "settle_time_s"}
-    data = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name not in skip}
-    code = hashlib.sha256(b"".join(Path(m.__file__).read_bytes() for m in (soil, soilbed, kernels.soil, kernels.contact))
-                          + Path(__file__).read_bytes()).hexdigest()  # fmt: skip
-    key = hashlib.sha256(json.dumps({"v": __version__, "code": code, "cfg": data}, sort_keys=True, default=str).encode()).hexdigest()[:20]
-    path = Path(os.environ.get("MULCHWARP_CACHE_DIR", Path.home() / ".cache" / "mulchwarp")) / f"repose_{key}.npz"
-    if path.exists():
-        try:
-            return load_checkpoint(path, model)
-        except InputError:
-            pass
-    state, control = model.state(), model.control()
+    path = cache_dir() / f"repose_{scene_key(cfg, skip, __file__)}.npz"
+    kept = load_prepared(path, model)
+    if kept is not None:
+        return kept[:2]
     material, pair, _ = cfg.soil_parts()
     spec = BedSpec(cfg.cylinder_diameter_m, cfg.cylinder_diameter_m, cfg.fill_height_m, cfg.particle_radius_m, cfg.radius_spread,
                    material, pair, pair, settle_time_s=0.6)  # fmt: skip
-    solver.set_damping(soil_damping=0.3)
-    settle(model, solver, state, control, spec, what="filling")
-    solver.set_damping(soil_damping=0.0)
-    state.sim_time.zero_()
-    state.sim_step.zero_()
-    for attr in ("_soil_measured_at_s", "_contact_measured_at_s"):
-        if hasattr(state, attr):
-            delattr(state, attr)
-    state.soil_body_impulse.zero_()
-    state.soil_body_angular_impulse.zero_()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(path, state, control)
+    state, control, _ = settle_and_keep(path, model, solver, spec, "repose: filling the tube", log=lambda *a: None, measure=False)
     return state, control
 
 
