@@ -28,13 +28,12 @@ def test_preview_run_folder_and_mass_bookkeeping(tmp_path):
     assert summary["max_penetration_m"] < 0.1 * 1e-5  # film nodes stay out of the tine (thickness 10 um)
 
 
-def test_a_tine_above_the_soil_leaves_the_film_alone(tmp_path):
+def test_a_tine_above_the_soil_touches_nothing(tmp_path):
     setup = pickup.build(pickup.PickupConfig(preview=True, frames=20, working_depth_m=-0.015), log=lambda *a: None)
-    start = setup.spec.initial_state.node_pos.numpy().copy()
     from mulchwarp.protocol import run_protocol
 
     result = run_protocol(setup.spec, tmp_path / "above", progress=False)
-    moved = np.linalg.norm(result.final_state.node_pos.numpy() - start, axis=1)
     assert result.column("broken_bonds").max() == 0
-    assert np.abs(result.column("tine_draft_N")).max() == 0.0  # it touches nothing
-    assert moved.max() < 1e-4  # the film only settles a little under its own weight
+    assert np.abs(result.column("tine_draft_N")).max() == 0.0 and np.abs(result.column("tine_vertical_N")).max() == 0.0
+    assert result.column("tine_tip_contacts").max() == 0 and result.column("tine_shank_contacts").max() == 0
+    assert result.column("film_lifted_fraction").max() == 0.0

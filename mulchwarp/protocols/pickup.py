@@ -22,7 +22,6 @@ draft, soil moved (particles displaced more than a diameter), largest penetratio
 from __future__ import annotations
 
 import dataclasses
-import math
 from pathlib import Path
 
 import numpy as np
@@ -189,7 +188,6 @@ def _relax_film(model, solver, state, control, steps: int = 20_000) -> None:
 
 def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
     cfg = config or PickupConfig()
-    from ..forces import BondForces
     from ..soilbed import BedSpec, cache_dir, load_bed, load_prepared, pour_bed, settle_and_keep
     from ..solver import Solver
 
@@ -237,7 +235,9 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
         twin_builder.add_body("tine_shank", away_shank, Motion(pivot_m=tuple((point + up).tolist())))
         twin_builder.add_body("tine_tip", away_tip, Motion(pivot_m=tuple((point + up).tolist())))
         twin = twin_builder.finalize(cfg.device)
-        twin_solver = Solver(twin, gravity_m_s2=(0.0, 0.0, -cfg.gravity_m_s2), force_terms=[BondForces()])
+        # gravity on the film too: it drapes into the hollows of the surface while the edges settle (it falls as fast
+        # whatever its mass; its weight, 0.9 Pa at x100, is nothing to the soil)
+        twin_solver = Solver(twin, gravity_m_s2=(0.0, 0.0, -cfg.gravity_m_s2))
         spec = BedSpec(g["bin_length_m"], g["bin_width_m"], g["soil_depth_m"], cfg.particle_radius_m, cfg.radius_spread, material, pair, pair,
                        settle_time_s=0.3)  # fmt: skip
         twin_path = cache_dir() / f"pickup_twin_{key}.npz"

@@ -1,0 +1,37 @@
+"""Residual-film recovery: a spring tine drawn through a soil bin picks up (or tears) a PE mulch film with buried edges.
+
+A 50 x 30 mm film of the paper's PE lies on 15 mm of poured soil in a 120 x 50 mm bin, its two
+long edges buried under 5 mm of soil (as mulch film is laid); a bent round spring tooth
+(6 mm bar) is lowered to 5 mm below the surface ahead of the film, drawn through at 5 km/h
+and lifted. Writes a run folder with curve.csv (draft and vertical force, film lifted,
+fragments), summary.json (fraction lifted, pieces, draft), curve.png, side.png, top.png and
+the USD with soil, film and tine. Any STL/OBJ tine can be used through the Python API
+(mulchwarp.protocols.pickup builds the scene; ModelBuilder.add_body takes a mesh file).
+
+    python scenes/tine_pickup.py --preview                # a tiny bin, about a minute on 2 CPU cores
+    python scenes/tine_pickup.py                          # the default bin (first run pours and buries; cached)
+    python scenes/tine_pickup.py --depth-mm 10 --speed-km-h 3
+"""
+
+import argparse
+import sys
+
+from mulchwarp.cli import protocol_main
+from mulchwarp.cliargs import add_film_arguments
+from mulchwarp.protocols.pickup import PickupConfig
+from mulchwarp.protocols.pickup import build as build_setup
+
+
+def build(config: PickupConfig | None = None):
+    """The pickup Model for ``config`` (pours and buries on the first call; cached)."""
+    return build_setup(config or PickupConfig()).model
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_film_arguments(parser, PickupConfig)
+    return protocol_main("pickup", parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
