@@ -187,8 +187,10 @@ def intact_components(model: Model, bond_intact: np.ndarray) -> np.ndarray:
 
 
 def clamps_separated(ctx: FrameContext) -> str | None:
-    """The default stop rule: no intact bond path joins the pull and the anchor clamp."""
+    """The default stop rule: no intact bond path joins the pull and the anchor clamp (never, without both clamps)."""
     spec = ctx.spec
+    if spec.pull_clamp is None or spec.anchor_clamp is None:
+        return None
     if clamps_connected(spec.model, ctx.bond_intact, spec.pull_clamp, spec.anchor_clamp):
         return None
     return f"the clamps separated at elongation {ctx.elongation:.4g}"

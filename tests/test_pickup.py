@@ -37,3 +37,12 @@ def test_a_tine_above_the_soil_touches_nothing(tmp_path):
     assert np.abs(result.column("tine_draft_N")).max() == 0.0 and np.abs(result.column("tine_vertical_N")).max() == 0.0
     assert result.column("tine_tip_contacts").max() == 0 and result.column("tine_shank_contacts").max() == 0
     assert result.column("film_lifted_fraction").max() == 0.0
+
+
+def test_the_default_stop_rule_needs_both_clamps():
+    # a protocol without a pull and an anchor clamp (pickup, repose) must not stop, or fail, when bonds break
+    from types import SimpleNamespace
+
+    from mulchwarp.protocol import clamps_separated
+
+    assert clamps_separated(SimpleNamespace(spec=SimpleNamespace(pull_clamp=None, anchor_clamp=None), elongation=0.5)) is None

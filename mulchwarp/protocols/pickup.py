@@ -318,14 +318,25 @@ def summarize(setup, result, resolved: dict, reference, out: Path) -> dict:
     draft = result.column("tine_draft_N")
     lifted = result.column("film_lifted_fraction")
     state = result.final_state
-    intact = state.bond_intact() if state is not None else (result.frames[-1].bond_intact if result.frames else np.ones(model.bond_count, bool))
-    comp = intact_components(model, intact)
     mass = model.node_mass_np
-    sizes = np.bincount(comp, weights=mass)
-    pieces = sizes[np.bincount(comp) >= 3]
-    pos = state.node_pos.numpy() if state is not None else result.frames[-1].node_pos_m
     surface = float(scene.get("surface_height_m", 0.0))
-    high = pos[:, 2] > surface + cfg.lift_height_m
+    if state is not None:
+        intact, pos = state.bond_intact(), state.node_pos.numpy()
+    elif result.frames:
+        intact, pos = result.frames[-1].bond_intact, result.frames[-1].node_pos_m
+    else:  # a replot of a --no-usd run: the last row of curve.csv only
+        intact, pos = None, None
+    if intact is not None:
+        comp = intact_components(model, intact)
+        sizes = np.bincount(comp, weights=mass)
+        pieces = sizes[np.bincount(comp) >= 3]
+        high = pos[:, 2] > surface + cfg.lift_height_m
+    else:
+        sizes = np.array([mass.sum()])
+        pieces = np.array([])
+        last = float(lifted[-1]) if lifted.size else 0.0
+        high = np.zeros(len(mass), bool)
+        high[: int(round(last * len(mass)))] = True  # only the fraction is known
     moved = None
     if state is not None and model.soil is not None:
         d = np.linalg.norm(state.soil_pos.numpy() - model.soil.soil.positions_m, axis=1)
@@ -337,11 +348,11 @@ def summarize(setup, result, resolved: dict, reference, out: Path) -> dict:
         "lifted_fraction": float(mass[high].sum() / mass.sum()),
         "left_in_soil_fraction": float(mass[~high].sum() / mass.sum()),
         "lift_height_m": cfg.lift_height_m,
-        "fragments": int(pieces.size),
+        "fragments": int(pieces.size) if intact is not None else int(result.column("fragments")[-1]),
         "fragment_mass_fractions": sorted((pieces / mass.sum()).round(6).tolist(), reverse=True),
         "film_mass_kg": float(mass.sum()),
         "fragment_mass_sum_kg": float(sizes.sum()),
-        "broken_bonds": int((~intact).sum()),
+        "broken_bonds": int((~intact).sum()) if intact is not None else int(result.column("broken_bonds")[-1]),
         "peak_draft_N": float(draft.max()) if draft.size else 0.0,
         "mean_draft_N": float(draft[in_pass].mean()) if in_pass.any() else 0.0,
         "peak_lifted_fraction": float(lifted.max()) if lifted.size else 0.0,
