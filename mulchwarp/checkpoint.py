@@ -70,17 +70,16 @@ def _dtype_name(dtype) -> str:
 
 def load_checkpoint(path, model) -> tuple:
     """(State, Control) of ``model`` from a checkpoint written by :func:`save_checkpoint`."""
+    return load_checkpoint_with_metadata(path, model)[:2]
+
+
+def load_checkpoint_with_metadata(path, model) -> tuple:
+    """(State, Control, the ``metadata`` it was saved with) of ``model``, from one read of the file."""
+    from .jsonio import read_npz
+
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"checkpoint file {str(path)!r} does not exist")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            data = {k[len("state/"):]: z[k] for k in z.files if k.startswith("state/")}
-    except (OSError, ValueError, KeyError) as exc:
-        raise InputError(f"checkpoint file {path}: not a mulchwarp checkpoint ({type(exc).__name__}: {exc})") from None
-    if meta.get("format") != FORMAT:
-        raise InputError(f"checkpoint file {path}: unknown format {meta.get('format')!r}")
+    meta, arrays = read_npz(path, "checkpoint file", FORMAT, "checkpoint")
+    data = {k[len("state/"):]: v for k, v in arrays.items() if k.startswith("state/")}
     if meta["sizes"] != _sizes(model):
         raise InputError(f"checkpoint file {path} belongs to another model: it has {meta['sizes']}, this model {_sizes(model)}")
     state = model.state()
@@ -100,4 +99,4 @@ def load_checkpoint(path, model) -> tuple:
         control.set_clamp_velocity(name, v)
     for name, v in ctrl.get("body_velocity_m_s", {}).items():
         control.set_body_motion(name, velocity_m_s=v, angular_velocity_rad_s=ctrl["body_angular_velocity_rad_s"][name])
-    return state, control
+    return state, control, meta.get("metadata") or {}

@@ -55,3 +55,25 @@ def atomic_write_bytes(path, data: bytes) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_bytes(data)
     os.replace(tmp, path)
+
+
+def read_npz(path, what: str, fmt: str, kind: str) -> tuple:
+    """(metadata, {name: array}) of an .npz file of ours with a JSON ``meta`` entry in format ``fmt``;
+    InputError naming ``what`` ("checkpoint file", "soil bed file") when it is missing, unreadable (not a mulchwarp ``kind``)
+    or another format."""
+    import numpy as np
+
+    from .errors import InputError
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{what} {str(path)!r} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            arrays = {k: z[k] for k in z.files if k != "meta"}
+    except (OSError, ValueError, KeyError) as exc:
+        raise InputError(f"{what} {path}: not a mulchwarp {kind} ({type(exc).__name__}: {exc})") from None
+    if meta.get("format") != fmt:
+        raise InputError(f"{what} {path}: unknown format {meta.get('format')!r}")
+    return meta, arrays

@@ -332,7 +332,7 @@ class SoilForces:
         self._node_radius = float(model.node_radius_m) if self.has_film else 0.0
         self.graph_version = 0
         self.rebuilds = 0
-        self._bodies_struct = None
+        self._bodies_struct = None  # (state, control, their Bodies struct): made once, not at every step
 
     # -- host-side preparation ---------------------------------------------------------------
 
@@ -429,6 +429,13 @@ class SoilForces:
 
     # -- the step ------------------------------------------------------------------------------
 
+    def _bodies_for(self, state, control) -> kernels.soil.Bodies:
+        """The Bodies struct of ``state`` and ``control`` (their arrays never change: kept while they are the same objects)."""
+        kept = self._bodies_struct
+        if kept is None or kept[0] is not state or kept[1] is not control:
+            kept = self._bodies_struct = (state, control, self._bodies(state, control))
+        return kept[2]
+
     def _bodies(self, state, control) -> kernels.soil.Bodies:
         model = self.model
         b = kernels.soil.Bodies()
@@ -464,7 +471,7 @@ class SoilForces:
             dim=p,
             inputs=[int(mode), float(dt_s), soil.radius, soil.mass, state_in.soil_pos, state_in.soil_vel, state_in.soil_omega,
                     state_in.soil_nbr.shape[0] // p, state_in.soil_nbr, state_in.soil_hist_t, state_in.soil_hist_r, soil.soil_soil,
-                    self._bodies(state_in, control), soil.soil_body, state_in.soil_body_hist_t, state_in.soil_body_hist_r,
+                    self._bodies_for(state_in, control), soil.soil_body, state_in.soil_body_hist_t, state_in.soil_body_hist_r,
                     fslots, state_in.soil_film_cand, *film, soil.soil_film, state_in.soil_film_hist_t, state_in.soil_film_hist_r],
             outputs=[state_in.soil_force, state_in.soil_torque, out.soil_hist_t, out.soil_hist_r, out.soil_body_hist_t, out.soil_body_hist_r,
                      out.soil_film_hist_t, out.soil_film_hist_r, node_force, out.soil_body_impulse, out.soil_body_angular_impulse,

@@ -159,17 +159,13 @@ def _spec_from_dict(d: dict) -> BedSpec:
 
 def load_bed(path) -> SoilBed:
     """Read a bed written by :meth:`SoilBed.save`."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"soil bed file {str(path)!r} does not exist")
+    from .jsonio import read_npz
+
+    meta, arrays = read_npz(path, "soil bed file", "mulchwarp soil bed 1", "bed")
     try:
-        with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            pos, radii = z["positions_m"], z["radii_m"]
-    except (OSError, ValueError, KeyError) as exc:
-        raise InputError(f"soil bed file {path}: not a mulchwarp bed ({type(exc).__name__}: {exc})") from None
-    if meta.get("format") != "mulchwarp soil bed 1":
-        raise InputError(f"soil bed file {path}: unknown format {meta.get('format')!r}")
+        pos, radii = arrays["positions_m"], arrays["radii_m"]
+    except KeyError as exc:
+        raise InputError(f"soil bed file {path}: not a mulchwarp bed (KeyError: {exc})") from None
     return SoilBed(pos, radii, _spec_from_dict(meta["spec"]), meta["stats"])
 
 
@@ -312,16 +308,13 @@ def reset_clock(state) -> None:
 
 def load_prepared(path, model):
     """(state, control, info) of a cached prepared scene, or None if there is none or it does not fit the model."""
-    from .checkpoint import load_checkpoint
+    from .checkpoint import load_checkpoint_with_metadata
 
     path = Path(path)
     if not path.exists():
         return None
     try:
-        state, control = load_checkpoint(path, model)
-        with np.load(path, allow_pickle=False) as z:
-            info = json.loads(str(z["meta"]))["metadata"]
-        return state, control, info
+        return load_checkpoint_with_metadata(path, model)
     except InputError:
         return None  # a stale or foreign file: prepare again
 
