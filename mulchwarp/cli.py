@@ -32,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("path", help="RUN.usd[c|a] or a run folder")
     p = sub.add_parser("replot", help="redraw the pictures of a run folder from its files (and its summary, if missing)")
     p.add_argument("path", help="a run folder of any protocol")
+    p.add_argument("--animate", action="store_true", help="also write animation.gif from the run's USD frames")
     p = sub.add_parser("sweep", help="run a parameter sweep on Dask (a LocalCluster by default)")
     p.add_argument("spec", help="sweep spec (TOML): protocol, [base], [grid], [sample], seeds")
     p.add_argument("--out", metavar="DIR", help="sweep folder (default: runs/sweep-<spec name>); rerun to resume")
@@ -62,7 +63,7 @@ def main(argv=None) -> int:
     if args.command == "inspect":
         return _guarded(args.command, lambda: print(_describe(args.path)) or 0, verbose)
     if args.command == "replot":
-        return _guarded(args.command, lambda: _replot(args.path), verbose)
+        return _guarded(args.command, lambda: _replot(args.path, args.animate), verbose)
     if args.command == "export":
         return _guarded(args.command, lambda: _export(args), verbose)
     if args.command == "sweep":
@@ -77,11 +78,11 @@ def protocol_main(command: str, args) -> int:
     return _guarded(command, lambda: run_protocol_command(command, args), verbose=getattr(args, "verbose", False))
 
 
-def _replot(path) -> int:
+def _replot(path, animate: bool = False) -> int:
     from .protocols import replot
 
-    replot(path)
-    print(f"pictures redrawn in {path}")
+    replot(path, animate=animate)
+    print(f"pictures redrawn in {path}" + (" (and animation.gif)" if animate else ""))
     return 0
 
 
@@ -179,7 +180,7 @@ def run_protocol_command(command: str, args) -> int:
     cfg = config_from_args(protocol.config_cls, args)
     progress = False if args.quiet else None
     summary = protocol.run(cfg, out_dir=args.out, reference=args.reference, write_usd=not args.no_usd, progress=progress,
-                           overwrite=args.overwrite, force=args.force)  # fmt: skip
+                           overwrite=args.overwrite, force=args.force, animate=args.animate)  # fmt: skip
     try:
         print(protocol.format_summary(summary))
     except (KeyError, TypeError):  # post-processing did not finish: the common part only

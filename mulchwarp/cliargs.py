@@ -84,6 +84,7 @@ def add_film_arguments(parser: argparse.ArgumentParser, config_cls) -> None:
     parser.add_argument("--reference", metavar="CSV", help="measured curve (displacement_m or displacement_mm, force_N) to overlay")
     parser.add_argument("--no-usd", action="store_true", help="do not write the USD file")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or progress lines")
+    parser.add_argument("--animate", action="store_true", help="also write animation.gif: the kept frames (film, soil, bodies) as a GIF")
     parser.add_argument("--force", action="store_true", help="run even when the step count is above the refusal limit")
     comp = parser.add_mutually_exclusive_group()
     comp.add_argument("--compression", action="store_true", default=None, help="bonds also carry compression (YADE PFacet bond)")

@@ -43,7 +43,7 @@ class FrameContext:
 
 @dataclasses.dataclass
 class Frame:
-    """A kept frame (for pictures): positions, intact mask, bond strains."""
+    """A kept frame (for pictures): positions, intact mask, bond strains; soil positions and body poses when the model has them."""
 
     index: int
     time_s: float
@@ -52,7 +52,17 @@ class Frame:
     bond_intact: np.ndarray
     bond_strain: np.ndarray
     label: str = ""
+    soil_pos_m: np.ndarray | None = None  # (P, 3) float32
+    body_matrix: np.ndarray | None = None  # (B, 4, 4): world x = M @ (body-frame y, 1), y the body's mesh as built
 
+
+
+def body_matrices(pivots: np.ndarray, rotations: np.ndarray, pivots0: np.ndarray) -> np.ndarray:
+    """(B, 4, 4) world transforms of posed bodies: x = p + R (y - p0)."""
+    m = np.tile(np.eye(4), (len(pivots), 1, 1))
+    m[:, :3, :3] = rotations
+    m[:, :3, 3] = pivots - np.einsum("bij,bj->bi", rotations, pivots0)
+    return m
 
 
 class CsvObserver:
@@ -83,8 +93,11 @@ class FrameKeeper:
         if not ctx.regular:
             return
         if self.kept:
+            model, st = self.solver.model, ctx.state
+            soil = st.soil_pos.numpy().astype(np.float32) if model.soil is not None else None
+            poses = body_matrices(st.body_pivot.numpy(), st.body_rotation.numpy(), model.bodies.pivot0_np) if model.bodies is not None else None
             self.frames.append(Frame(len(self.frames), ctx.measurement.time_s, ctx.elongation, ctx.node_pos_m.astype(np.float32),
-                                     ctx.bond_intact.copy(), self.solver.last_bond_strain()))  # fmt: skip
+                                     ctx.bond_intact.copy(), self.solver.last_bond_strain(), soil_pos_m=soil, body_matrix=poses))  # fmt: skip
         self._regular += 1
 
     def close(self) -> None:

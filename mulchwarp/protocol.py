@@ -590,7 +590,7 @@ def resolved_inputs(protocol, setup: ProtocolSetup) -> dict:
 
 
 def run_and_report(protocol, setup: ProtocolSetup, out_dir=None, reference=None, write_usd: bool = True, progress=None,
-                   overwrite: bool = False, force: bool = False) -> dict:  # fmt: skip
+                   overwrite: bool = False, force: bool = False, animate: bool = False) -> dict:  # fmt: skip
     """Run a built protocol into a run folder: resolved config, curve, USD, summary, pictures.
 
     Everything that can be checked is checked before any kernel runs (the reference curve,
@@ -612,13 +612,13 @@ def run_and_report(protocol, setup: ProtocolSetup, out_dir=None, reference=None,
         usd_path = out / f"{setup.spec.name}.usdc" if write_usd else None
         result = run_protocol(setup.spec, out, usd_path=usd_path, usd_metadata={"protocol": setup.spec.name, "inputs": resolved},
                               progress=progress, usd_display_width_m=getattr(setup.config, "usd_display_width_m", None))  # fmt: skip
-        return report(protocol, setup, result, resolved, ref, out)
+        return report(protocol, setup, result, resolved, ref, out, animate=animate)
     finally:
         unlock(out)
 
 
-def report(protocol, setup: ProtocolSetup, result: ProtocolResult, resolved: dict, ref, out: Path) -> dict:
-    """Write summary.json (first the common part, then the protocol's) and the pictures."""
+def report(protocol, setup: ProtocolSetup, result: ProtocolResult, resolved: dict, ref, out: Path, animate: bool = False) -> dict:
+    """Write summary.json (first the common part, then the protocol's) and the pictures (``animate``: and animation.gif)."""
     f = result.column("force_N")
     summary = common_summary(result, setup.model, float(f.max()) if f.size else 0.0, resolved, out, warn=False)
     summary["postprocessing"] = "pending"
@@ -627,6 +627,10 @@ def report(protocol, setup: ProtocolSetup, result: ProtocolResult, resolved: dic
         summary = {**protocol.summarize(setup, result, resolved, ref, out), "postprocessing": "done"}
         write_json_atomic(out / "summary.json", summary)
         protocol.write_pictures(setup, result, summary, out, ref)
+        if animate:
+            from .animation import animate_run
+
+            animate_run(protocol, setup, result, out)
     except KeyboardInterrupt:
         summary["postprocessing"] = "interrupted: run `mulchwarp replot` on this folder to finish it"
         write_json_atomic(out / "summary.json", summary)
@@ -655,9 +659,10 @@ def load_result(run_dir, summary: dict | None = None) -> ProtocolResult:
         run = read_run_usd(run_dir)
         t, e = rows[:, columns.index("time_s")], rows[:, columns.index("elongation")]
         frames = [
-            Frame(k, float(ts), float(np.interp(ts, t, e)), run.node_pos_m[k], run.bond_intact[k], run.bond_strain[k])
+            Frame(k, float(ts), float(np.interp(ts, t, e)), run.node_pos_m[k], run.bond_intact[k], run.bond_strain[k],
+                  soil_pos_m=None if run.soil_pos_m is None else run.soil_pos_m[k], body_matrix=None if run.body_matrix is None else run.body_matrix[k])
             for k, ts in enumerate(run.time_s)
-        ]
+        ]  # fmt: skip
     summary = summary or {}
     return ProtocolResult(
         status=summary.get("status", "unknown"),

@@ -84,18 +84,27 @@ class ContactPair:
         friction: Coulomb sliding friction mu >= 0.
         rolling_friction: rolling resistance mu_r >= 0 (the rolling torque is at most mu_r R* F_n).
         cohesion_J_m3: linear cohesion energy density k_c >= 0 [J/m^3] (attraction k_c pi R* overlap).
+        stiffness_scale: multiplies the pair's E* and G* (1 to 1000; default 1). Soil DEM runs on a
+            reduced Young's modulus so that its step is long; against a tool that pushes grains at
+            machine speed that soft contact lets them sink a tenth of a radius into the steel. A
+            stiffer soil-tool pair (e.g. 10) keeps them out at no cost in step, because the step is
+            set by the light film nodes and the soil-soil contacts, and the soil's step check
+            (:meth:`Soil.stable_time_step`) counts it. The restitution stays exact (its damping is
+            dimensionless).
     """
 
     restitution: float = 0.5
     friction: float = 0.5
     rolling_friction: float = 0.0
     cohesion_J_m3: float = 0.0
+    stiffness_scale: float = 1.0
 
     def __post_init__(self):
         require_range("restitution", self.restitution, 0.0, 1.0, lo_open=True)
         require_range("friction", self.friction, 0.0, 100.0)
         require_range("rolling_friction", self.rolling_friction, 0.0, 10.0)
         require_range("cohesion_J_m3", self.cohesion_J_m3, 0.0, 1e12, "J/m^3")
+        require_range("stiffness_scale", self.stiffness_scale, 1.0, 1000.0)
 
 
 @functools.lru_cache(maxsize=64)
@@ -211,12 +220,14 @@ class Soil:
         return math.pi * float(self.radii_m.min()) * math.sqrt(m.density_kg_m3 / m.shear_modulus_Pa) / (0.1631 * m.poisson_ratio + 0.8766)
 
     def stable_time_step(self) -> float:
-        """The soil's step [s]: ``rayleigh_fraction`` of the Rayleigh time."""
-        return self.rayleigh_fraction * self.rayleigh_time_s()
+        """The soil's step [s]: ``rayleigh_fraction`` of the Rayleigh time, shortened by sqrt(stiffness_scale) of the stiffest pair."""
+        scale = max(p.stiffness_scale for p in (self.soil_soil, self.soil_body, self.soil_film))
+        return self.rayleigh_fraction * self.rayleigh_time_s() / math.sqrt(scale)
 
     def film_contact_stiffness(self, film_solid: ElasticSolid) -> float:
         """Normal plus tangential stiffness [N/m] of a soil-film contact at ``film_overlap_ref`` of the largest radius."""
         e_star, g_star = effective_moduli(self.material, film_solid)
+        e_star, g_star = e_star * self.soil_film.stiffness_scale, g_star * self.soil_film.stiffness_scale
         r = float(self.radii_m.max())
         sq = math.sqrt(r * self.film_overlap_ref * r)
         return 2.0 * e_star * sq + 8.0 * g_star * sq
@@ -234,8 +245,8 @@ def effective_moduli(soil: SoilMaterial, other) -> tuple:
 def _pair_struct(soil: SoilMaterial, other, pair: ContactPair) -> kernels.soil.ContactPair:
     e_star, g_star = effective_moduli(soil, other)
     s = kernels.soil.ContactPair()
-    s.e_star = e_star
-    s.g_star = g_star
+    s.e_star = e_star * pair.stiffness_scale
+    s.g_star = g_star * pair.stiffness_scale
     s.damping = damping_from_restitution(pair.restitution)
     s.friction = pair.friction
     s.rolling = pair.rolling_friction

@@ -26,6 +26,9 @@ class SoilFields:
     soil_rolling_friction: float = param(0.1, "--soil-rolling", 1.0, "rolling resistance mu_r (default 0.1)", kind="nonnegative", group="soil")
     soil_restitution: float = param(0.5, "--soil-restitution", 1.0, "restitution of particle contacts (default 0.5)", kind="positive",
                                     group="soil")  # fmt: skip
+    soil_tool_stiffness: float = param(1.0, "--soil-tool-stiffness", 1.0, "soil-tool and soil-wall contact stiffness as a multiple of the soil's "
+                                       "Hertz stiffness, 1-1000 (default 1; a stiffer tool keeps fast-pushed grains out of it)", kind="positive",
+                                       group="soil")  # fmt: skip
     film_friction: float = param(0.4, "--film-friction", 1.0, "film-soil friction mu (default 0.4)", kind="nonnegative", group="soil")
     film_cohesion_J_m3: float = param(0.0, "--film-adhesion", 1.0, "film-soil adhesion, linear cohesion energy density [J/m^3] (default 0)",
                                       kind="nonnegative", group="soil")  # fmt: skip
@@ -43,13 +46,18 @@ class SoilFields:
             require_finite_positive(name, getattr(self, name))
         require_range("radius_spread", self.radius_spread, 0.0, 0.5, hi_open=True)
         require_range("soil_restitution", self.soil_restitution, 0.0, 1.0, lo_open=True)
+        require_range("soil_tool_stiffness", self.soil_tool_stiffness, 1.0, 1000.0)
         for name in ("soil_friction", "soil_rolling_friction", "film_friction"):
             require_range(name, getattr(self, name), 0.0, 100.0)
         for name in ("film_cohesion_J_m3", "soil_cohesion_J_m3"):
             require_range(name, getattr(self, name), 0.0, 1e12, "J/m^3")
 
+    def body_pair(self):
+        """The soil-body (tools, walls) ContactPair: the soil-soil pair, ``soil_tool_stiffness`` times stiffer."""
+        return dataclasses.replace(self.soil_parts()[1], stiffness_scale=self.soil_tool_stiffness)
+
     def soil_parts(self):
-        """(SoilMaterial, soil-soil and soil-body ContactPair, soil-film ContactPair) of these inputs."""
+        """(SoilMaterial, soil-soil ContactPair, soil-film ContactPair) of these inputs (the soil-body pair: :meth:`body_pair`)."""
         from .soil import ContactPair, SoilMaterial
 
         material = SoilMaterial(self.soil_density_kg_m3, self.soil_youngs_modulus_Pa, 0.3)

@@ -251,11 +251,9 @@ class UsdRunWriter:
         load = np.clip(np.asarray(bond_strain, dtype=np.float64) * self._load_per_strain, 0.0, 1.0)
         self._bond_color.Set(Vt.Vec3fArray.FromNumpy(load_colors(load)), t)
         if body_poses is not None and self._body_xform:
-            pivots, rotations = body_poses
-            for k, op in enumerate(self._body_xform):
-                m = np.eye(4)
-                m[:3, :3] = rotations[k]
-                m[:3, 3] = pivots[k] - rotations[k] @ self._body_pivot0[k]  # x = p + R (y - p0)
+            from .observers import body_matrices
+
+            for op, m in zip(self._body_xform, body_matrices(*body_poses, self._body_pivot0)):
                 op.Set(self._Gf.Matrix4d(m.T.tolist()), t)  # USD matrices act on row vectors
         for name, op in self._clamp_translate.items():
             off = np.asarray(clamp_offset_m.get(name, (0.0, 0.0, 0.0)), dtype=np.float64)
@@ -325,6 +323,7 @@ class UsdRun:
         metadata: the layer's custom data (``run`` decoded from JSON).
         soil_pos_m: (F, P', 3) float32 positions of the soil particles written (every ``soil_every``-th), or None.
         soil_radius_m: (P',) their radii [m], or None.
+        body_matrix: (F, B, 4, 4) world transforms of the bodies (x = M @ (y, 1)), or None.
     """
 
     time_codes: np.ndarray
@@ -338,6 +337,7 @@ class UsdRun:
     metadata: dict
     soil_pos_m: np.ndarray | None = None
     soil_radius_m: np.ndarray | None = None
+    body_matrix: np.ndarray | None = None
 
     @property
     def frame_count(self) -> int:
@@ -400,7 +400,14 @@ def read_run_usd(path) -> UsdRun:
         soil_radius = 0.5 * np.array(sp.GetWidthsAttr().Get(), dtype=np.float64)
         sattr = sp.GetPointsAttr()
         soil_pos = np.stack([np.array(sattr.Get(t), dtype=np.float32).reshape(-1, 3) for t in codes]) if codes.size else np.zeros((0, len(soil_radius), 3), np.float32)
+    body_matrix = None
+    bodies_prim = stage.GetPrimAtPath("/Run/Bodies")
+    if bodies_prim and codes.size:
+        ops = [UsdGeom.Xformable(c).GetOrderedXformOps() for c in bodies_prim.GetChildren()]
+        if ops and all(o for o in ops):
+            body_matrix = np.stack([[np.array(o[0].Get(t), dtype=np.float64).T for o in ops] for t in codes])
     return UsdRun(
+        body_matrix=body_matrix,
         soil_pos_m=soil_pos,
         soil_radius_m=soil_radius,
         time_codes=codes,

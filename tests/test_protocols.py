@@ -103,18 +103,23 @@ def test_scene_script_and_cli_give_the_same_result(tmp_path):
 
 def test_puncture_scene_runs_replots_and_inspects(tmp_path):
     """scenes/puncture_astm_f1306.py runs a small opening; replot and inspect work on its folder; the probe is in the USD."""
-    args = ["--opening-mm", "8", "--speedup", "2000", "--frames", "40", "--quiet", "--out", str(tmp_path / "p")]
+    args = ["--opening-mm", "8", "--speedup", "2000", "--frames", "40", "--quiet", "--animate", "--out", str(tmp_path / "p")]
     r = _run([str(ROOT / "scenes" / "puncture_astm_f1306.py"), *args], tmp_path)
     assert r.returncode == 0, r.stderr
-    for name in ("curve.csv", "summary.json", "curve.png", "side.png", "top.png", "puncture.usdc", "config.resolved.json"):
+    for name in ("curve.csv", "summary.json", "curve.png", "side.png", "top.png", "puncture.usdc", "config.resolved.json", "animation.gif"):
         assert (tmp_path / "p" / name).is_file()
     header, data = _read_csv(tmp_path / "p" / "curve.csv")
     for col in ("probe_force_z_N", "probe_contacts", "max_penetration_m", "force_anchor_N"):
         assert col in header
     assert data[:, header.index("probe_force_z_N")].max() > 0  # the film pushes the probe up
     (tmp_path / "p" / "side.png").unlink()
-    assert _run(["-m", "mulchwarp", "replot", str(tmp_path / "p")], tmp_path).returncode == 0
-    assert (tmp_path / "p" / "side.png").is_file()
+    (tmp_path / "p" / "animation.gif").unlink()
+    assert _run(["-m", "mulchwarp", "replot", "--animate", str(tmp_path / "p")], tmp_path).returncode == 0
+    assert (tmp_path / "p" / "side.png").is_file() and (tmp_path / "p" / "animation.gif").is_file()
+    from mulchwarp.usd import read_run_usd
+
+    run = read_run_usd(tmp_path / "p")  # the probe's poses come back from the USD: it moves down
+    assert run.body_matrix is not None and run.body_matrix[-1, 0, 2, 3] < run.body_matrix[0, 0, 2, 3]
     from pxr import Usd
 
     stage = Usd.Stage.Open(str(tmp_path / "p" / "puncture.usdc"))

@@ -110,6 +110,27 @@ def test_sphere_rests_at_the_hertz_overlap_of_its_weight_and_the_ground_carries_
     assert meas.soil["body_force_N"]["ground"][2] == pytest.approx(-weight, rel=0.01)
 
 
+@pytest.mark.parametrize("scale", [1.0, 10.0])
+def test_a_stiffer_tool_pair_gives_the_hertz_impact_overlap_of_its_scaled_modulus(scale):
+    # a sphere hits the ground (a body) at v, elastically: the deepest overlap is (15 m v^2 / (16 E* sqrt(R)))^(2/5) with E* x scale
+    v = 1.4
+    soil = Soil(np.array([[0.0, 0.0, R + 1e-6]]), R, soil_body=ContactPair(restitution=1.0, friction=0.0, stiffness_scale=scale),
+                velocities_m_s=np.array([[0.0, 0.0, -v]]))  # fmt: skip
+    model = _soil_model(soil, ground=True)
+    solver, state, control = Solver(model), model.state(), model.control()
+    e_star, _ = effective_moduli(soil.material, STEEL)
+    m = soil.mass_kg[0]
+    expect = (15.0 * m * v * v / (16.0 * scale * e_star * math.sqrt(R))) ** 0.4
+    dt = hertz_contact_time_s(m, R, scale * e_star, v) / 400
+    assert dt < model.stable_time_step()
+    deepest = 0.0
+    for _ in range(800):
+        solver.step(state, state, control, dt=dt)
+        deepest = max(deepest, R - state.soil_pos.numpy()[0, 2])
+    assert deepest == pytest.approx(expect, rel=0.01)
+    assert state.soil_vel.numpy()[0, 2] == pytest.approx(v, rel=1e-3)  # elastic rebound
+
+
 def test_friction_and_rolling_resistance_hold_a_sphere_below_the_friction_angle():
     _, x, _, _, _, _ = _on_plane(20.0, mu=0.5, mu_r=0.5)
     assert np.ptp(x[2:]) < 1e-6 * R  # still (the elastic springs take up the load once)
@@ -228,6 +249,8 @@ def test_bad_soil_input_is_refused_naming_the_parameter():
         Soil(np.zeros((0, 3)), R)
     with pytest.raises(InputError, match="youngs_modulus_Pa"):
         ElasticSolid(0.0, 0.3)
+    with pytest.raises(InputError, match="stiffness_scale"):
+        ContactPair(stiffness_scale=0.5)
 
 
 def test_rolling_resistance_between_particles_acts_like_on_a_plane():

@@ -36,6 +36,7 @@ class Protocol:
         summarize: (setup, result, resolved, reference, out) -> summary dict.
         write_pictures: (setup, result, summary, out) -> None.
         format_summary: summary -> a few lines for the terminal.
+        animation_view: the view of ``--animate``'s GIF: "top" (x-y), "side" (x-z) or "front" (y-z).
     """
 
     name: str
@@ -46,15 +47,16 @@ class Protocol:
     summarize: Callable
     write_pictures: Callable
     format_summary: Callable
+    animation_view: str = "top"
 
     def run(self, config=None, out_dir=None, reference=None, write_usd: bool = True, progress=None, overwrite: bool = False,
-            force: bool = False) -> dict:  # fmt: skip
-        """Build and run this protocol into a run folder; returns the summary dict."""
+            force: bool = False, animate: bool = False) -> dict:  # fmt: skip
+        """Build and run this protocol into a run folder; returns the summary dict (``animate``: also animation.gif)."""
         from ..protocol import run_and_report
 
         setup = self.build(config or self.config_cls())
         return run_and_report(self, setup, out_dir=out_dir, reference=reference, write_usd=write_usd, progress=progress,
-                              overwrite=overwrite, force=force)  # fmt: skip
+                              overwrite=overwrite, force=force, animate=animate)  # fmt: skip
 
 
 def register(protocol: Protocol) -> Protocol:
@@ -83,8 +85,10 @@ def protocol_of_run(resolved: dict) -> Protocol:
     return get(name)
 
 
-def replot(run_dir) -> Path:
+def replot(run_dir, animate: bool = False) -> Path:
     """Redraw a run folder's pictures from its files; rebuild summary.json from curve.csv when it is missing.
+
+    ``animate``: also (re)write animation.gif from the USD's frames.
 
     Needs config.resolved.json and curve.csv; summary.json and the USD file are optional
     (a killed or ``--no-usd`` run): without a USD the pictures that need frames are skipped.
@@ -121,6 +125,11 @@ def replot(run_dir) -> Path:
             summary["steps"] = base["steps"]
         write_json_atomic(summary_path, summary)
     protocol.write_pictures(setup, result, summary, run_dir, ref)
+    if animate:
+        from ..animation import animate_run
+
+        if animate_run(protocol, setup, result, run_dir) is None:
+            raise InputError(f"{run_dir} has no frames to animate (a --no-usd run keeps none on disk)")
     return run_dir
 
 

@@ -16,7 +16,7 @@ film mass fraction lifted above the surface by ``--lift-mm`` (10), broken bonds,
 the fraction left on or in the soil, fragment count and size distribution, peak and mean
 draft, soil moved (particles displaced more than a diameter), largest penetrations.
 
-``--preview``: an 80 x 24 mm bin, 8 mm deep, a 20 x 12 mm film (what the tests run).
+``--preview``: an 80 x 24 mm bin, 12 mm deep, a 20 x 12 mm film (what the tests run).
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ TIP_FORWARD_M, TIP_DROP_M = 12e-3, 5e-3
 RISE_M = 0.03
 DROP_M = 8e-3  # the tine is lowered this far into its working depth before it moves forward
 LEAD_M = 10e-3  # the tine starts this far before the film and ends this far past it
-PREVIEW = dict(bin_length_m=0.08, bin_width_m=0.024, soil_depth_m=0.008, film_length_m=0.02, film_width_m=0.012, edge_band_m=0.003,
+PREVIEW = dict(bin_length_m=0.08, bin_width_m=0.024, soil_depth_m=0.012, film_length_m=0.02, film_width_m=0.012, edge_band_m=0.003,
                edge_cover_m=0.004)  # fmt: skip
 
 
@@ -65,8 +65,11 @@ class PickupConfig(SoilFields, FilmRunConfig):
                              group="protocol")  # fmt: skip
     lift_height_m: float = param(0.01, "--lift-mm", MM, "film counts as lifted this far above the soil surface [mm] (default 10)",
                                  kind="positive", group="protocol")  # fmt: skip
-    preview: bool = param(False, "--preview", None, "a tiny bin (80 x 24 x 8 mm, 20 x 12 mm film) that runs in about a minute", kind="bool",
+    preview: bool = param(False, "--preview", None, "a tiny bin (80 x 24 x 12 mm, 20 x 12 mm film) that runs in about a minute", kind="bool",
                           group="protocol")  # fmt: skip
+    soil_tool_stiffness: float = param(10.0, "--soil-tool-stiffness", 1.0, "soil-tool and soil-wall contact stiffness as a multiple of the "
+                                       "soil's Hertz stiffness, 1-1000 (default 10 here: grains pushed at 5 km/h stay out of the tine)",
+                                       kind="positive", group="soil")  # fmt: skip
     speedup: float = param(1.0, "--speedup", 1.0, "speed-up of the tine (default 1)", kind="positive", group="numerics")
     gravity_m_s2: float = param(9.81, "--gravity", 1.0, "gravity along -z [m/s^2] (default 9.81)", kind="positive", group="film")
     damping: float = param(0.0, "--damping", 1.0, "Cundall damping of the film's nodes (default 0)", kind="nonnegative", group="numerics")
@@ -87,6 +90,11 @@ class PickupConfig(SoilFields, FilmRunConfig):
             raise InputError("the film and its buried bands must be narrower than the bin")
         if g["soil_depth_m"] < 2 * self.r_max_m:
             raise InputError(f"soil_depth_m must be at least one particle diameter ({2 * self.r_max_m:g} m)")
+        deepest = g["soil_depth_m"] - 0.5 * self.tine_diameter_m - 2.0 * self.r_max_m
+        if self.working_depth_m > deepest:
+            raise InputError(f"working_depth_m ({self.working_depth_m * 1e3:g} mm) must leave a particle diameter of soil under the tine: "
+                             f"at most soil depth - tine radius - {2e3 * self.r_max_m:g} mm = {deepest * 1e3:.3g} mm here (a tine on the "
+                             f"floor grinds grains into itself)")  # fmt: skip
 
     def geometry(self) -> dict:
         g = {k: getattr(self, k) for k in ("bin_length_m", "bin_width_m", "soil_depth_m", "film_length_m", "film_width_m", "edge_band_m",
@@ -154,7 +162,7 @@ def _scene(cfg: PickupConfig, base, mass_scale: float):
         c, cr = starting_cloud(spec, z0_m=z_film + 0.3e-3, rng=np.random.default_rng(cfg.seed + 1 + k))
         covers.append(c + np.array([x0 - 2 * cfg.r_max_m, yb, 0.0]))
         cover_r.append(cr)
-    soil = Soil(np.concatenate(covers), np.concatenate(cover_r), material, soil_soil=pair, soil_body=pair, soil_film=film_pair)
+    soil = Soil(np.concatenate(covers), np.concatenate(cover_r), material, soil_soil=pair, soil_body=cfg.body_pair(), soil_film=film_pair)
     from ..model import ModelBuilder
 
     builder = ModelBuilder(film, cfg.material(), cfg.make_bond_law(g["film_width_m"]), mass_scale=mass_scale)
@@ -200,7 +208,7 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
     else:
         log(f"pickup: pouring the bin ({g['bin_length_m'] * 1e3:.0f} x {g['bin_width_m'] * 1e3:.0f} x {g['soil_depth_m'] * 1e3:.0f} mm)")
         base = pour_bed(BedSpec(g["bin_length_m"], g["bin_width_m"], g["soil_depth_m"], cfg.particle_radius_m, cfg.radius_spread, material,
-                                pair, pair, seed=cfg.seed, settle_time_s=0.6), device=cfg.device)  # fmt: skip
+                                pair, cfg.body_pair(), seed=cfg.seed, settle_time_s=0.6), device=cfg.device)  # fmt: skip
         bed_path.parent.mkdir(parents=True, exist_ok=True)
         base.save(bed_path)
     film, builder, z_film = _scene(cfg, base, cfg.mass_scale)
@@ -238,7 +246,7 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
         # gravity on the film too: it drapes into the hollows of the surface while the edges settle (it falls as fast
         # whatever its mass; its weight, 0.9 Pa at x100, is nothing to the soil)
         twin_solver = Solver(twin, gravity_m_s2=(0.0, 0.0, -cfg.gravity_m_s2))
-        spec = BedSpec(g["bin_length_m"], g["bin_width_m"], g["soil_depth_m"], cfg.particle_radius_m, cfg.radius_spread, material, pair, pair,
+        spec = BedSpec(g["bin_length_m"], g["bin_width_m"], g["soil_depth_m"], cfg.particle_radius_m, cfg.radius_spread, material, pair, cfg.body_pair(),
                        settle_time_s=0.3)  # fmt: skip
         twin_path = cache_dir() / f"pickup_twin_{key}.npz"
         settle_and_keep(twin_path, twin, twin_solver, spec, "pickup: laying the film and burying its edges", log)
@@ -420,6 +428,7 @@ PROTOCOL = register(
         summarize=summarize,
         write_pictures=write_pictures,
         format_summary=format_summary,
+        animation_view="side",
     )
 )
 run = PROTOCOL.run

@@ -107,7 +107,7 @@ def _base_bed(cfg: PulloutConfig):
 
     material, pair, _ = cfg.soil_parts()
     length, width = cfg.bin_m
-    spec = BedSpec(length, width, cfg.base_depth_m, cfg.particle_radius_m, cfg.radius_spread, material, pair, pair, seed=cfg.seed,
+    spec = BedSpec(length, width, cfg.base_depth_m, cfg.particle_radius_m, cfg.radius_spread, material, pair, cfg.body_pair(), seed=cfg.seed,
                    settle_time_s=0.6)  # fmt: skip
     return pour_bed(spec, device=cfg.device, progress=None)
 
@@ -128,11 +128,11 @@ def _scene(cfg: PulloutConfig, base_positions, base_radii):
                 strip.spacing_m)  # fmt: skip
     material, pair, film_pair = cfg.soil_parts()
     # the cover: rained from above the strip
-    cover_spec = BedSpec(length, width, cfg.depth_m, cfg.particle_radius_m, cfg.radius_spread, material, pair, pair, seed=cfg.seed + 1)
+    cover_spec = BedSpec(length, width, cfg.depth_m, cfg.particle_radius_m, cfg.radius_spread, material, pair, cfg.body_pair(), seed=cfg.seed + 1)
     cover, cover_r = starting_cloud(cover_spec, z0_m=z_film + 0.3e-3, rng=np.random.default_rng(cfg.seed + 1))
     pos = np.concatenate([base_positions, cover])
     radii = np.concatenate([base_radii, cover_r])
-    soil = Soil(pos, radii, material, soil_soil=pair, soil_body=pair, soil_film=film_pair)
+    soil = Soil(pos, radii, material, soil_soil=pair, soil_body=cfg.body_pair(), soil_film=film_pair)
     builder = cfg.model_builder(film, cfg.strip_width_m)
     builder.add_soil(soil)
     box_walls(builder, length, width, friction=cfg.soil_friction, sides=("x0", "y0", "y1"))
@@ -163,7 +163,7 @@ def prepared_state(cfg: PulloutConfig, model, solver, base_bed, log=print):
         return kept
     material, pair, _ = cfg.soil_parts()
     length, width = cfg.bin_m
-    spec = BedSpec(length, width, cfg.depth_m, cfg.particle_radius_m, cfg.radius_spread, material, pair, pair, settle_time_s=0.6)
+    spec = BedSpec(length, width, cfg.depth_m, cfg.particle_radius_m, cfg.radius_spread, material, pair, cfg.body_pair(), settle_time_s=0.6)
     state, control, info = settle_and_keep(path, model, solver, spec, "pullout: burying the strip", log)
     info["base_bed"] = {k: v for k, v in base_bed.stats.items() if k != "core_box_m"}
     return state, control, info
@@ -331,6 +331,7 @@ PROTOCOL = register(
         summarize=summarize,
         write_pictures=write_pictures,
         format_summary=format_summary,
+        animation_view="side",
     )
 )
 run = PROTOCOL.run

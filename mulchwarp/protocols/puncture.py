@@ -240,6 +240,7 @@ PROTOCOL = register(
         summarize=summarize,
         write_pictures=write_pictures,
         format_summary=format_summary,
+        animation_view="side",
     )
 )
 run = PROTOCOL.run

@@ -85,7 +85,7 @@ def _fill(cfg: ReposeConfig):
     side = 2 * a
     material, pair, _ = cfg.soil_parts()
     # a square cloud as tall as needed, trimmed to the tube's inside
-    spec = BedSpec(side, side, cfg.fill_height_m, cfg.particle_radius_m, cfg.radius_spread, material, pair, pair, seed=cfg.seed)
+    spec = BedSpec(side, side, cfg.fill_height_m, cfg.particle_radius_m, cfg.radius_spread, material, pair, cfg.body_pair(), seed=cfg.seed)
     count = int(round(spec.particle_count() * math.pi / 4.0))
     pos, radii = starting_cloud(spec, count=int(count * 1.6), rng=np.random.default_rng(cfg.seed))
     keep = np.hypot(pos[:, 0] - a, pos[:, 1] - a) < a - 1.1 * cfg.r_max_m
@@ -119,7 +119,7 @@ def build(config: ReposeConfig | None = None) -> ProtocolSetup:
         fixed = np.concatenate([np.ones(len(base), dtype=bool), fixed])
         height += 2.0 * r
     builder = ModelBuilder(None)
-    builder.add_soil(Soil(pos, radii, material, soil_soil=pair, soil_body=pair, fixed=fixed))
+    builder.add_soil(Soil(pos, radii, material, soil_soil=pair, soil_body=cfg.body_pair(), fixed=fixed))
     builder.add_ground(0.0, friction=cfg.soil_friction, name="floor")
     bottom = (2.0 * cfg.particle_radius_m if cfg.rough_base else 0.0) + 0.5e-3  # just above the floor (the rough base's grains)
     builder.add_body("tube", _tube(a, height, bottom), Motion(pivot_m=(0.0, 0.0, 0.0)))
@@ -172,7 +172,7 @@ def _settled_fill(cfg, model, solver, dt):
         return kept[:2]
     material, pair, _ = cfg.soil_parts()
     spec = BedSpec(cfg.cylinder_diameter_m, cfg.cylinder_diameter_m, cfg.fill_height_m, cfg.particle_radius_m, cfg.radius_spread,
-                   material, pair, pair, settle_time_s=0.6)  # fmt: skip
+                   material, pair, cfg.body_pair(), settle_time_s=0.6)  # fmt: skip
     state, control, _ = settle_and_keep(path, model, solver, spec, "repose: filling the tube", log=lambda *a: None, measure=False)
     return state, control
 
@@ -342,6 +342,7 @@ PROTOCOL = register(
         summarize=summarize,
         write_pictures=write_pictures,
         format_summary=format_summary,
+        animation_view="side",
     )
 )
 run = PROTOCOL.run
