@@ -3,7 +3,7 @@
 Keys are the dataclass field names, which carry their SI unit (``width_m``,
 ``pull_speed_m_s``, ``youngs_modulus_Pa``). A key may instead carry another
 unit, converted here at the edge: ``_mm`` -> ``_m``, ``_um`` -> ``_m``,
-``_mm_min`` -> ``_m_s``, ``_MPa`` -> ``_Pa``. Unknown keys are rejected with
+``_mm_min`` -> ``_m_s``, ``_km_h`` -> ``_m_s``, ``_MPa`` -> ``_Pa``. Unknown keys are rejected with
 the list of allowed ones.
 
 The fields shared by every protocol (material, bond law, numerics) live in
@@ -37,6 +37,7 @@ from .modifiers import Anisotropy, StrengthScatter, anisotropic_symmetric_stiffn
 # (suffix in a key, SI suffix of the field, factor to SI)
 UNIT_SUFFIXES = (
     ("_mm_min", "_m_s", 1e-3 / 60.0),
+    ("_km_h", "_m_s", 1.0 / 3.6),
     ("_mm", "_m", 1e-3),
     ("_um", "_m", 1e-6),
     ("_MPa", "_Pa", 1e6),
@@ -222,7 +223,7 @@ def config_from_dict(cls: type[T], data: dict, source: str = "config") -> T:
         name, factor = _resolve_key(key, fields)
         if name is None:
             allowed = ", ".join(sorted(fields))
-            raise InputError(f"{source}: unknown key {key!r}; allowed keys (SI, or with _mm/_um/_mm_min/_MPa): {allowed}")
+            raise InputError(f"{source}: unknown key {key!r}; allowed keys (SI, or with _mm/_um/_mm_min/_km_h/_MPa): {allowed}")
         if name in values:
             raise InputError(f"{source}: {name!r} given twice (as {key!r})")
         if factor != 1.0:

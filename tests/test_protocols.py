@@ -179,6 +179,9 @@ def test_config_file_unknown_key_and_units(tmp_path):
     assert r.returncode == 2 and "unknown key 'widht_m'" in r.stderr and "Traceback" not in r.stderr
     with pytest.raises(Exception, match="given twice"):
         config_from_dict(tensile.TensileConfig, {"width_m": 0.01, "width_mm": 10})
+    from mulchwarp.protocols.pickup import PickupConfig
+
+    assert config_from_dict(PickupConfig, {"speed_km_h": 7.2}).speed_m_s == pytest.approx(2.0)  # km/h at the edge, m/s inside
 
 
 def test_small_tear_follows_the_slit_and_torn_length_grows(tmp_path):
