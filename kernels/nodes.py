@@ -142,3 +142,38 @@ def group_force_sum(
     g = node_group[i]
     if g >= 0:
         wp.atomic_add(group_force, g, node_force[i])
+
+
+@wp.kernel
+def facet_air_drag_forces(
+    # model
+    facet_nodes: wp.array(dtype=wp.vec3i),
+    facet_bonds: wp.array(dtype=wp.vec3i),
+    half_rho_cd: wp.float64,
+    # state
+    bond_broken_step: wp.array(dtype=wp.int64),
+    node_pos: wp.array(dtype=wp.vec3d),
+    node_vel: wp.array(dtype=wp.vec3d),
+    # out
+    node_force: wp.array(dtype=wp.vec3d),
+):
+    """Quadratic air drag on the film, over facets: -1/2 rho C_d A |v.n| (v.n) n on each intact facet (still air),
+    v the mean of its nodes' velocities and n its unit normal, a third to each node (a facet moving in its own plane
+    feels none). Torn facets (a bond broken) are holes and feel none."""
+    f = wp.tid()
+    fb = facet_bonds[f]
+    if bond_broken_step[fb[0]] >= wp.int64(0) or bond_broken_step[fb[1]] >= wp.int64(0) or bond_broken_step[fb[2]] >= wp.int64(0):
+        return
+    fn = facet_nodes[f]
+    x0 = node_pos[fn[0]]
+    c = wp.cross(node_pos[fn[1]] - x0, node_pos[fn[2]] - x0)
+    twice_area = wp.length(c)
+    if twice_area <= wp.float64(0.0):
+        return
+    n = c / twice_area
+    v = (node_vel[fn[0]] + node_vel[fn[1]] + node_vel[fn[2]]) / wp.float64(3.0)
+    vn = wp.dot(v, n)
+    force = n * (-half_rho_cd * wp.float64(0.5) * twice_area * wp.abs(vn) * vn / wp.float64(3.0))
+    wp.atomic_add(node_force, fn[0], force)
+    wp.atomic_add(node_force, fn[1], force)
+    wp.atomic_add(node_force, fn[2], force)

@@ -45,7 +45,7 @@ _source_tree_kernels()
 
 from . import usd  # noqa: F401 - mulchwarp.usd after `import mulchwarp`
 from .errors import DivergenceError, InputError
-from .forces import BondForces, GravityForce
+from .forces import AirDrag, BondForces, GravityForce
 from .film import TOPOLOGIES, Film, film_from_mesh, rectangle_film
 from .material import (
     FilmMaterial,
@@ -69,6 +69,7 @@ __all__ = [
     "BondLaw",
     "CohesiveBond",
     "GravityForce",
+    "AirDrag",
     "Protocol",
     "Control",
     "DivergenceError",

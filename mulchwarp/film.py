@@ -168,6 +168,23 @@ class Film:
         # The split nodes coincide with their originals on purpose.
         return _film_from_arrays(pos, facets, self.topology, self.spacing_m, drop_unused=True, check_duplicates=False)
 
+    def punch(self, center_m, radius_m: float) -> Film:
+        """Return a film with a round hole: the facets whose centroid lies within ``radius_m`` of ``center_m`` (xy plane) removed.
+
+        Nodes left without a facet go too; bonds are rebuilt as the unique edges of the facets left.
+        """
+        c = np.asarray(center_m, dtype=float).reshape(-1)[:2]
+        require_finite_positive("radius_m", radius_m, "m")
+        if c.shape != (2,) or not np.all(np.isfinite(c)):
+            raise InputError(f"punch needs a finite centre (x, y) [m], got center_m={center_m!r}")
+        centroid = self.node_pos_m[self.facet_nodes].mean(axis=1)[:, :2]
+        keep = np.linalg.norm(centroid - c, axis=1) > radius_m
+        if keep.all():
+            raise InputError(f"a hole of radius {radius_m:g} m at {c.tolist()} removes no facet; make it larger than a cell or move it onto the film")
+        if not keep.any():
+            raise InputError(f"a hole of radius {radius_m:g} m at {c.tolist()} removes the whole film")
+        return _film_from_arrays(self.node_pos_m, self.facet_nodes[keep], self.topology, self.spacing_m, drop_unused=True, check_duplicates=False)
+
     def to_trimesh(self):
         """This film as a ``trimesh.Trimesh`` (rest positions)."""
         import trimesh
@@ -215,6 +232,45 @@ def rectangle_film(width_m: float, length_m: float, spacing_m: float, topology: 
 # Bytes per node and per bond of a model (host copies, device arrays, one State, solver buffers).
 BYTES_PER_NODE = 400
 BYTES_PER_BOND = 220
+
+
+def aged_film(film: Film, holes: int = 0, hole_diameter_m: float = 3e-3, cuts: int = 0, cut_length_m: float = 5e-3, seed: int = 0,
+              region_m=None) -> Film:  # fmt: skip
+    """A weathered residual film: ``holes`` round holes and ``cuts`` straight slits at random places (seeded).
+
+    Holes (:meth:`Film.punch`) of ``hole_diameter_m`` have their centres in ``region_m`` =
+    ((x0, y0), (x1, y1)) (default: the film's bounds) at least a radius inside it. Slits
+    (:meth:`Film.cut`) run along mesh lines, along x or y at random, ``cut_length_m`` rounded to
+    whole cells, from a random node inside the region; their ends stay connected (crack tips).
+    """
+    for name, n in (("holes", holes), ("cuts", cuts)):
+        if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 0:
+            raise InputError(f"{name} must be a whole number >= 0, got {n!r}")
+    rng = np.random.default_rng(seed)
+    lo, hi = (np.asarray(film.bounds_m[0][:2]), np.asarray(film.bounds_m[1][:2])) if region_m is None else \
+        (np.asarray(region_m[0], float), np.asarray(region_m[1], float))  # fmt: skip
+    out = film
+    if holes:
+        r = require_finite_positive("hole_diameter_m", hole_diameter_m, "m") / 2.0
+        if np.any(hi - lo <= 2.0 * r):
+            raise InputError(f"hole_diameter_m ({hole_diameter_m:g} m) must be smaller than the region it is punched in ({(hi - lo).tolist()} m)")
+        for _ in range(int(holes)):
+            out = out.punch(lo + r + rng.random(2) * (hi - lo - 2.0 * r), r)
+    if cuts:
+        length = require_finite_positive("cut_length_m", cut_length_m, "m")
+        cells = max(1, int(round(length / film.spacing_m)))
+        length = cells * film.spacing_m
+        for _ in range(int(cuts)):
+            axis = int(rng.integers(2))
+            if hi[axis] - lo[axis] <= length:
+                raise InputError(f"cut_length_m ({cut_length_m:g} m) must be shorter than the region it is cut in ({(hi - lo).tolist()} m)")
+            p = out.node_pos_m[:, :2]
+            room = np.all(p >= lo, axis=1) & np.all(p <= hi, axis=1) & (p[:, axis] + length <= hi[axis] + 1e-9 * length)
+            start = p[rng.choice(np.flatnonzero(room))]
+            end = start.copy()
+            end[axis] += length
+            out = out.cut(start, end)
+    return out
 
 
 def film_size_estimate(nodes: int, bonds: int) -> int:

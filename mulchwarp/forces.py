@@ -55,6 +55,37 @@ class GravityForce:
                   device=model.device)  # fmt: skip
 
 
+class AirDrag:
+    """Still air on the film: quadratic drag on the normal motion of every intact facet (a thin sheet's drag).
+
+    F = -1/2 rho_air C_d A |v.n| (v.n) n per facet, a third to each of its nodes (kernel
+    :func:`mulchwarp.kernels.nodes.facet_air_drag_forces`). A 10 um PE film has 108 m^2 of face
+    per kg, so air matters as soon as it moves: lifted at 1.4 m/s it feels 13 times its weight,
+    and a flat piece falls at a terminal 0.35 m/s (C_d 1.2). Edge-on motion feels none (skin
+    friction, ~1 % of it, is left out).
+    """
+
+    name = "air_drag"
+    modules = (kernels.nodes,)
+
+    def __init__(self, model, drag_coefficient: float = 1.2, air_density_kg_m3: float = 1.2):
+        from .errors import require_range
+
+        self.drag_coefficient = require_range("drag_coefficient", drag_coefficient, 0.0, 10.0)
+        self.air_density_kg_m3 = require_range("air_density_kg_m3", air_density_kg_m3, 0.0, 100.0, "kg/m^3")
+        film = model.film
+        self._facets = wp.array(film.facet_nodes, dtype=wp.vec3i, device=model.device)
+        self._facet_bonds = wp.array(film.facet_bonds, dtype=wp.vec3i, device=model.device)
+        self._half_rho_cd = 0.5 * self.air_density_kg_m3 * self.drag_coefficient
+
+    def eval(self, model, state_in, state_out, control, contacts, node_force, energy, mode: int, dt_s: float) -> None:
+        if model.facet_count == 0 or self._half_rho_cd == 0.0:
+            return
+        wp.launch(kernels.nodes.facet_air_drag_forces, dim=model.facet_count,
+                  inputs=[self._facets, self._facet_bonds, wp.float64(self._half_rho_cd), state_in.bond_broken_step, state_in.node_pos,
+                          state_in.node_vel], outputs=[node_force], device=model.device)  # fmt: skip
+
+
 def default_force_terms(gravity_m_s2=(0.0, 0.0, 0.0)) -> list:
     """Bonds, plus gravity when it is not zero."""
     terms: list = [BondForces()]

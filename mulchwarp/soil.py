@@ -341,6 +341,7 @@ class SoilForces:
             self._facet_bonds = wp.zeros(0, dtype=wp.vec3i, device=d)
         self._no_bonds = wp.zeros(0, dtype=wp.int64, device=d)
         self._node_radius = float(model.node_radius_m) if self.has_film else 0.0
+        self._all_nodes = np.arange(model.node_count)
         self.graph_version = 0
         self.rebuilds = 0
         self._bodies_struct = None  # (state, control, their Bodies struct): made once, not at every step
@@ -365,10 +366,13 @@ class SoilForces:
         disp = float(np.sqrt(np.max(np.einsum("ij,ij->i", dx, dx))))
         film_disp = film_rate = 0.0
         if self.has_film:
-            dn = state.node_pos.numpy() - state.soil_build_node_pos.numpy()
-            film_disp = float(np.sqrt(np.max(np.einsum("ij,ij->i", dn, dn))))
-            vn = state.node_vel.numpy()
-            film_rate = 2.0 * float(np.sqrt(np.max(np.einsum("ij,ij->i", vn, vn))))
+            # only nodes of intact facets touch soil (torn facets are holes): a torn-off node flying fast does not shorten the lists
+            live = self._live_nodes(state)
+            dn = state.node_pos.numpy()[live] - state.soil_build_node_pos.numpy()[live]
+            vn = state.node_vel.numpy()[live]
+            if live.size:
+                film_disp = float(np.sqrt(np.max(np.einsum("ij,ij->i", dn, dn))))
+                film_rate = 2.0 * float(np.sqrt(np.max(np.einsum("ij,ij->i", vn, vn))))
         skin = float(state.soil_skin.numpy()[0])
 
         def good_for(skin_m, d_p, d_f):
@@ -383,6 +387,15 @@ class SoilForces:
         skin = min(max(self.skin_min_m, 1.25 * need), self.skin_max_m)
         self._rebuild(state, skin)
         return max(good_for(skin, 0.0, 0.0), 0.0)
+
+    def _live_nodes(self, state) -> np.ndarray:
+        """Indices of the film nodes on at least one intact facet (all three bonds intact), from the state's failure mask."""
+        broken = state.bond_broken_step.numpy() >= 0
+        if not broken.any():
+            return self._all_nodes
+        film = self.model.film
+        intact = ~broken[film.facet_bonds].any(axis=1)
+        return np.unique(film.facet_nodes[intact])
 
     def _rebuild(self, state, skin: float) -> None:
         model, soil = self.model, self.soil

@@ -147,3 +147,52 @@ def test_material_and_bond_law_errors():
         b.add_clamp("b", [1, 2])
     with pytest.raises(mw.InputError, match="axes"):
         b.add_clamp("c", [3], axes="xw")
+
+
+def test_a_punched_hole_removes_the_facets_inside_it_and_nothing_else():
+    film = mw.rectangle_film(0.02, 0.03, 1e-3)
+    r = 3e-3
+    holed = film.punch((0.015, 0.01), r)
+    centroid = holed.node_pos_m[holed.facet_nodes].mean(axis=1)[:, :2]
+    assert np.linalg.norm(centroid - [0.015, 0.01], axis=1).min() > r
+    removed = film.facet_area_m2.sum() - holed.facet_area_m2.sum()
+    assert removed == pytest.approx(np.pi * r * r, rel=0.1)  # a disc, to the cell
+    np.testing.assert_allclose(holed.node_area_m2.sum(), holed.facet_area_m2.sum(), rtol=1e-12)  # no node without a facet
+    with pytest.raises(mw.InputError, match="removes no facet"):
+        film.punch((0.5, 0.5), r)
+
+
+def test_an_aged_film_has_its_holes_and_slits_in_the_region_seeded():
+    from mulchwarp.film import aged_film
+
+    film = mw.rectangle_film(0.03, 0.05, 1e-3)
+    region = ((0.0, 0.005), (0.05, 0.025))
+    slit = aged_film(film, cuts=1, cut_length_m=6e-3, seed=3, region_m=region)
+    # a slit keeps all the material; its 5 inner nodes are split (the two ends are crack tips)
+    np.testing.assert_allclose(slit.facet_area_m2.sum(), film.facet_area_m2.sum(), rtol=1e-12)
+    assert slit.node_count == film.node_count + 5
+    p = slit.node_pos_m
+    _, first, counts = np.unique(np.round(p / 1e-7).astype(np.int64), axis=0, return_index=True, return_counts=True)
+    twins = p[first[counts > 1]]
+    assert len(twins) == 5 and np.all(twins[:, 1] >= 0.005) and np.all(twins[:, 1] <= 0.025)
+    holed = aged_film(film, holes=3, hole_diameter_m=4e-3, seed=3, region_m=region)
+    gone = film.facet_area_m2.sum() - holed.facet_area_m2.sum()
+    assert 0 < gone <= 3 * np.pi * 2e-3**2 * 1.1
+    kept = holed.node_pos_m
+    assert kept[:, 1].min() == 0.0 and kept[:, 1].max() == pytest.approx(0.03)  # the edges outside the region are whole
+    # many holes and slits in a narrow band: every removed facet and every split node lies in the band
+    band = ((0.0, 0.01), (0.05, 0.02))
+    many = aged_film(film, holes=6, hole_diameter_m=3e-3, cuts=4, cut_length_m=4e-3, seed=5, region_m=band)
+    key = {tuple(t) for t in np.round(many.node_pos_m[many.facet_nodes].mean(axis=1) / 1e-7).astype(np.int64).tolist()}
+    c = film.node_pos_m[film.facet_nodes].mean(axis=1)
+    lost = np.array([tuple(t) not in key for t in np.round(c / 1e-7).astype(np.int64).tolist()])  # facets by their centroid
+    assert lost.any() and np.all((c[lost, 1] > 0.01) & (c[lost, 1] < 0.02))
+    _, first, counts = np.unique(np.round(many.node_pos_m / 1e-7).astype(np.int64), axis=0, return_index=True, return_counts=True)
+    split = many.node_pos_m[first[counts > 1]]
+    assert split.size and np.all((split[:, 1] >= 0.01 - 1e-9) & (split[:, 1] <= 0.02 + 1e-9))
+    again = aged_film(film, holes=3, hole_diameter_m=4e-3, seed=3, region_m=region)
+    np.testing.assert_array_equal(again.facet_nodes, holed.facet_nodes)
+    other = aged_film(film, holes=3, hole_diameter_m=4e-3, seed=4, region_m=region)
+    assert other.facet_count != holed.facet_count or not np.array_equal(other.facet_nodes, holed.facet_nodes)
+    with pytest.raises(mw.InputError, match="holes"):
+        aged_film(film, holes=-1)

@@ -1,4 +1,4 @@
-"""Tine pickup (issue 13, first version): the preview scene's run folder and its invariants."""
+"""Tine pickup (issue 13): the preview scene's run folder, its invariants, the depth trend, the tools' paths."""
 
 from __future__ import annotations
 
@@ -7,7 +7,10 @@ import json
 import numpy as np
 import pytest
 
+from mulchwarp import InputError
 from mulchwarp.protocols import pickup
+
+DEPTHS_MM = (2.0, 5.0, 7.5)
 
 
 @pytest.fixture(autouse=True)
@@ -15,17 +18,53 @@ def _cache(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("MULCHWARP_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "mulchwarp-cache"))
 
 
-def test_preview_run_folder_and_mass_bookkeeping(tmp_path):
-    summary = pickup.run(pickup.PickupConfig(preview=True, frames=40), out_dir=tmp_path / "p", progress=False)
-    for name in ("curve.csv", "summary.json", "curve.png", "side.png", "top.png", "pickup.usdc", "config.resolved.json"):
-        assert (tmp_path / "p" / name).is_file()
-    on_disk = json.loads((tmp_path / "p" / "summary.json").read_text())
+@pytest.fixture(scope="module")
+def depth_runs(tmp_path_factory):
+    """The preview at three working depths (one prepared scene); the middle one writes the whole run folder."""
+    mp = pytest.MonkeyPatch()
+    mp.setenv("MULCHWARP_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "mulchwarp-cache"))
+    out = tmp_path_factory.mktemp("pickup")
+    runs = {}
+    try:
+        for d in DEPTHS_MM:
+            full = d == 5.0
+            cfg = pickup.PickupConfig(preview=True, frames=40, working_depth_m=d * 1e-3)
+            runs[d] = (out / f"d{d:g}", pickup.run(cfg, out_dir=out / f"d{d:g}", progress=False, write_usd=full, animate=full))
+    finally:
+        mp.undo()
+    return runs
+
+
+def test_preview_run_folder_and_mass_bookkeeping(depth_runs):
+    folder, summary = depth_runs[5.0]
+    for name in ("curve.csv", "summary.json", "curve.png", "side.png", "top.png", "pickup.usdc", "config.resolved.json", "animation.gif"):
+        assert (folder / name).is_file()
+    on_disk = json.loads((folder / "summary.json").read_text())
     assert on_disk["lifted_fraction"] == summary["lifted_fraction"]
     # the pieces add up to the film: lifted + left = 1, fragment masses sum to the film's
     assert summary["lifted_fraction"] + summary["left_in_soil_fraction"] == pytest.approx(1.0)
     assert summary["fragment_mass_sum_kg"] == pytest.approx(summary["film_mass_kg"], rel=1e-12)
     assert summary["mean_draft_N"] > 0  # the soil resists the tine
-    assert summary["max_penetration_m"] < 0.1 * 1e-5  # film nodes stay out of the tine (thickness 10 um)
+
+
+@pytest.mark.parametrize("depth", DEPTHS_MM)
+def test_nothing_passes_into_the_tine(depth_runs, depth):
+    _, s = depth_runs[depth]
+    assert s["max_penetration_m"] < 0.1 * 1e-5  # film nodes stay out of the tine (thickness 10 um)
+    assert s["max_soil_body_overlap_ratio"] < 0.1  # soil grains overlap the tine and walls by under a tenth of a radius
+    if s["broken_bonds"] == 0:  # (a grain that tears the film drops through its new hole, grazing the rim: not a penetration)
+        assert s["max_soil_film_overlap_ratio"] < 0.1
+
+
+def test_a_deeper_tine_pulls_harder_moves_more_soil_and_lifts_no_less(depth_runs):
+    s = [depth_runs[d][1] for d in DEPTHS_MM]
+    draft = [x["mean_draft_N"] for x in s]
+    moved = [x["soil_particles_moved"] for x in s]
+    assert draft[0] < draft[1] < draft[2], draft
+    assert moved[0] < moved[1] < moved[2], moved
+    # the film lies on the surface: every depth gets under it, so the lifted fraction cannot fall with depth
+    lifted = [x["lifted_fraction"] for x in s]
+    assert all(b >= a - 0.02 for a, b in zip(lifted, lifted[1:])), lifted
 
 
 def test_a_tine_above_the_soil_touches_nothing(tmp_path):
@@ -37,6 +76,58 @@ def test_a_tine_above_the_soil_touches_nothing(tmp_path):
     assert np.abs(result.column("tine_draft_N")).max() == 0.0 and np.abs(result.column("tine_vertical_N")).max() == 0.0
     assert result.column("tine_tip_contacts").max() == 0 and result.column("tine_shank_contacts").max() == 0
     assert result.column("film_lifted_fraction").max() == 0.0
+
+
+def _posed(motion, placed, t):
+    """World vertices of the placed parts at time t (keyframed motion: straight pivot path, constant turn per segment)."""
+    from scipy.spatial.transform import Rotation
+
+    keys = motion.keyframes
+    for (ta, pa, ra), (tb, pb, rb) in zip(keys[:-1], keys[1:]):
+        if ta <= t <= tb:
+            f = (t - ta) / (tb - ta)
+            rel = Rotation.from_rotvec(rb) * Rotation.from_rotvec(ra).inv()
+            rot = Rotation.from_rotvec(rel.as_rotvec() * f) * Rotation.from_rotvec(ra)
+            p = np.asarray(pa) + f * (np.asarray(pb) - np.asarray(pa))
+            v = np.concatenate([np.asarray(s.mesh.vertices) for _, s in placed])
+            return p + rot.apply(v - np.asarray(motion.pivot_m))
+    raise AssertionError(t)
+
+
+@pytest.mark.parametrize("tine", ["spring", "rotary"])
+def test_the_tools_lowest_point_reaches_the_working_depth_and_no_deeper(tine):
+    cfg = pickup.PickupConfig(tine=tine, working_depth_m=0.006)
+    g = cfg.geometry()
+    surface = 0.015
+    placed, motion, (t0, t1, t2), travel = pickup.tool_path(cfg, g, surface)
+    times = np.linspace(0.0, t2, 400)
+    lowest = np.array([_posed(motion, placed, t)[:, 2].min() for t in times])
+    assert lowest[0] > surface  # it starts out of the soil
+    assert lowest.min() == pytest.approx(surface - 0.006, abs=1e-4)  # the working depth, to the mesh's facets
+    if tine == "rotary":  # the tips turn at rotor_speed_ratio x the forward speed about the moving axis
+        tip = lambda t: _posed(motion, placed, t)  # noqa: E731
+        a, b = tip(0.01), tip(0.0101)
+        axis = lambda t: np.asarray(motion.pivot_m) + [cfg.speed_m_s * t, 0, 0]  # noqa: E731
+        r_a, r_b = a - axis(0.01), b - axis(0.0101)
+        far = np.argmax(np.linalg.norm(r_a[:, [0, 2]], axis=1))
+        angle = np.arccos(np.clip(np.dot(r_a[far, [0, 2]], r_b[far, [0, 2]]) / np.linalg.norm(r_a[far, [0, 2]]) ** 2, -1, 1))
+        tip_speed = angle / 1e-4 * np.linalg.norm(r_a[far, [0, 2]])
+        assert tip_speed == pytest.approx(cfg.rotor_speed_ratio * cfg.speed_m_s, rel=0.02)
+
+
+def test_a_tine_from_a_mesh_file_in_mm_is_scaled_and_stands_on_its_lowest_point(tmp_path):
+    import trimesh
+
+    m = trimesh.creation.box(extents=(4.0, 4.0, 30.0))  # mm
+    m.apply_translation((100.0, 50.0, 40.0))
+    m.export(tmp_path / "tooth.stl")
+    parts = pickup.tool_parts(pickup.PickupConfig(tine=str(tmp_path / "tooth.stl")))
+    v = np.asarray(parts[0][1].vertices)
+    assert v[:, 2].min() == pytest.approx(0.0, abs=1e-12) and np.ptp(v[:, 2]) == pytest.approx(0.03)
+    with pytest.raises(InputError, match="tine"):
+        pickup.PickupConfig(tine=str(tmp_path / "missing.stl"))
+    with pytest.raises(InputError, match="working_depth_m"):
+        pickup.PickupConfig(preview=True, working_depth_m=0.01)  # 12 mm of soil: 8.7 mm at most
 
 
 def test_the_default_stop_rule_needs_both_clamps():

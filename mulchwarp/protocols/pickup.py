@@ -1,16 +1,27 @@
-"""Residual-film recovery: a spring tine drawn through a soil bin lifts the film lying on it, or tears it.
+"""Residual-film recovery: a tine drawn through a soil bin lifts the film lying on it, or tears it.
 
 The bin (``--bin-length-mm`` 120 x ``--bin-width-mm`` 50, planes) holds ``--soil-depth-mm`` (15) of poured soil; a film
-(``--film-mm`` 50 x 30 of the paper's PE) lies on it with its two long edges buried under
+(``--film-length-mm`` 50 x ``--film-width-mm`` 30 of the paper's PE) lies on it with its two long edges buried under
 ``--edge-cover-mm`` (5) of soil rained over bands ``--edge-band-mm`` (5) wide, as mulch film is
-laid with its edges in furrows. The tine is a bent round spring tooth of ``--tine-diameter-mm``
-(6) bar: a vertical shank and a 12 mm tip bent forward and 5 mm down, its point at
-``--depth-mm`` (5) below the soil surface (negative: above it). It is lowered 8 mm into its working depth 10 mm
-before the film, drawn forward (+x) at ``--speed-km-h`` (5) to 10 mm past the film, then
-lifted 30 mm, all at that speed. Gravity is on. The burial is prepared once with the film's mass scaled x100 (to
-settle fast) and cached; the run itself has the real masses (``--mass-scale``, default 1).
+laid with its edges in furrows; ``--holes``/``--cuts`` age it (random holes and slits in its
+exposed part), ``--weibull-modulus`` scatters its bond strengths.
 
-curve.csv: the tine's draft and vertical force (film and soil on both of its parts), the
+The tool (``--tine``):
+- ``spring`` (default): a bent round spring tooth of ``--tine-diameter-mm`` (6) bar, a vertical
+  shank and a 12 mm tip bent forward and 5 mm down;
+- ``rotary``: a rotor of 3 straight teeth of the same bar, tips at ``--rotor-radius-mm`` (25),
+  turning as a baler pickup (the lowest tooth moves forward, the front ones rise) with the tips
+  at ``--rotor-speed-ratio`` (3) x the forward speed (negative: rolling the other way);
+- a mesh file (STL, OBJ, ...; units ``--tine-mesh-unit-m``, default mm), moved like the spring tine.
+Its lowest point works at ``--depth-mm`` (5) below the soil surface (negative: above it). A
+tine is lowered 8 mm into its working depth 10 mm before the film, drawn forward (+x) at
+``--speed-km-h`` (5; recovery machines work at 3-7) to 10 mm past the film, then lifted 30 mm,
+all at that speed; the rotor's first tooth enters the soil 10 mm before the film. Gravity is
+on. The burial is prepared once with the film's mass scaled x100 (to settle fast) and
+cached; the run itself has the real masses (``--mass-scale``, default 1) and still air on the film
+(``--air-drag`` C_d 1.2: a lifted 10 um film feels more air than weight).
+
+curve.csv: the tool's draft and vertical force (film and soil on all of its parts), the
 film mass fraction lifted above the surface by ``--lift-mm`` (10), broken bonds, fragments
 (connected pieces of intact bonds with 3 or more nodes). summary.json: the fraction lifted,
 the fraction left on or in the soil, fragment count and size distribution, peak and mean
@@ -27,10 +38,11 @@ from pathlib import Path
 import numpy as np
 
 from ..bodies import Motion, mesh_shape
+from ..forces import AirDrag
 from ..config import FilmRunConfig
 from ..errors import InputError, require_finite_positive
 from ..fields import MM, param
-from ..film import Film, rectangle_film
+from ..film import Film, aged_film, rectangle_film
 from ..outputs import _pyplot, pick_frames, plot_morphology, save_figure
 from ..protocol import ProtocolSetup, ProtocolSpec, common_summary, intact_components
 from ..soilconfig import SoilFields
@@ -41,6 +53,7 @@ TIP_FORWARD_M, TIP_DROP_M = 12e-3, 5e-3
 RISE_M = 0.03
 DROP_M = 8e-3  # the tine is lowered this far into its working depth before it moves forward
 LEAD_M = 10e-3  # the tine starts this far before the film and ends this far past it
+ROTOR_TEETH, ROTOR_TOOTH_M, ROTOR_START_RAD = 3, 0.015, np.radians(60.0)  # the rotary picker's teeth: count, length, first one's angle
 PREVIEW = dict(bin_length_m=0.08, bin_width_m=0.024, soil_depth_m=0.012, film_length_m=0.02, film_width_m=0.012, edge_band_m=0.003,
                edge_cover_m=0.004)  # fmt: skip
 
@@ -57,12 +70,29 @@ class PickupConfig(SoilFields, FilmRunConfig):
     edge_band_m: float = param(0.005, "--edge-band-mm", MM, "width of the buried band along each long edge [mm] (default 5)", kind="positive",
                                group="protocol")  # fmt: skip
     edge_cover_m: float = param(0.005, "--edge-cover-mm", MM, "soil over the buried edges [mm] (default 5)", kind="positive", group="protocol")
-    tine_diameter_m: float = param(0.006, "--tine-diameter-mm", MM, "diameter of the tine's bar [mm] (default 6)", kind="positive",
-                                   group="protocol")  # fmt: skip
-    working_depth_m: float = param(0.005, "--depth-mm", 1e-3, "depth of the tine's point below the soil surface [mm] (default 5; negative: above)",
-                                   kind="any", group="protocol")  # fmt: skip
+    tine: str = param("spring", "--tine", None, "the tool: spring (a bent round spring tooth, default), rotary (a rotor with 3 straight teeth) or "
+                      "a mesh file trimesh reads (STL, OBJ, ...)", kind="str", group="protocol")  # fmt: skip
+    tine_mesh_unit_m: float = param(1e-3, "--tine-mesh-unit-m", 1.0, "length of one unit of a --tine mesh file [m] (default 0.001: millimetres)",
+                                    kind="positive", group="protocol")  # fmt: skip
+    tine_diameter_m: float = param(0.006, "--tine-diameter-mm", MM, "diameter of the tine's (and the rotor teeth's) bar [mm] (default 6)",
+                                   kind="positive", group="protocol")  # fmt: skip
+    rotor_radius_m: float = param(0.025, "--rotor-radius-mm", MM, "rotary: radius of the teeth's tips [mm] (default 25)", kind="positive",
+                                  group="protocol")  # fmt: skip
+    rotor_speed_ratio: float = param(3.0, "--rotor-speed-ratio", 1.0, "rotary: tip speed / forward speed (default 3); > 0 turns as a baler "
+                                     "pickup (the lowest tooth moves forward, front teeth rise), < 0 rolls (it moves back)", kind="any",
+                                     group="protocol")  # fmt: skip
+    working_depth_m: float = param(0.005, "--depth-mm", 1e-3, "depth of the tool's lowest point below the soil surface [mm] (default 5; negative: "
+                                   "above)", kind="any", group="protocol")  # fmt: skip
     speed_m_s: float = param(5.0 * KM_H, "--speed-km-h", KM_H, "forward speed [km/h] (default 5; recovery machines work at 3-7)", kind="positive",
                              group="protocol")  # fmt: skip
+    air_drag_coefficient: float = param(1.2, "--air-drag", 1.0, "drag coefficient C_d of the film's facets in still air (default 1.2, a flat "
+                                        "plate; 0: off)", kind="nonnegative", group="film")  # fmt: skip
+    holes: int = param(0, "--holes", None, "aged film: round holes at random places in its exposed part (default 0)", kind="int", group="film")
+    hole_diameter_m: float = param(0.003, "--hole-diameter-mm", MM, "diameter of the holes [mm] (default 3)", kind="positive", group="film")
+    cuts: int = param(0, "--cuts", None, "aged film: straight slits along x or y at random places in its exposed part (default 0)", kind="int",
+                      group="film")  # fmt: skip
+    cut_length_m: float = param(0.005, "--cut-length-mm", MM, "length of the slits [mm] (default 5, rounded to whole cells)", kind="positive",
+                                group="film")  # fmt: skip
     lift_height_m: float = param(0.01, "--lift-mm", MM, "film counts as lifted this far above the soil surface [mm] (default 10)",
                                  kind="positive", group="protocol")  # fmt: skip
     preview: bool = param(False, "--preview", None, "a tiny bin (80 x 24 x 12 mm, 20 x 12 mm film) that runs in about a minute", kind="bool",
@@ -80,21 +110,36 @@ class PickupConfig(SoilFields, FilmRunConfig):
     def __post_init__(self):
         super().__post_init__()
         for name in ("bin_length_m", "bin_width_m", "soil_depth_m", "film_length_m", "film_width_m", "edge_band_m", "edge_cover_m",
-                     "tine_diameter_m", "speed_m_s", "lift_height_m"):  # fmt: skip
+                     "tine_diameter_m", "speed_m_s", "lift_height_m", "hole_diameter_m", "cut_length_m"):  # fmt: skip
             require_finite_positive(name, getattr(self, name))
+        for name in ("holes", "cuts"):
+            n = getattr(self, name)
+            if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= 1000:
+                raise InputError(f"{name} must be a whole number in [0, 1000], got {n!r}")
+        for name in ("tine_mesh_unit_m", "rotor_radius_m"):
+            require_finite_positive(name, getattr(self, name))
+        if not (isinstance(self.rotor_speed_ratio, (int, float)) and 0.05 <= abs(self.rotor_speed_ratio) <= 20.0):
+            raise InputError(f"rotor_speed_ratio must be in [-20, -0.05] or [0.05, 20], got {self.rotor_speed_ratio!r}")
+        if not isinstance(self.tine, str) or not self.tine:
+            raise InputError(f"tine must be spring, rotary or a mesh file, got {self.tine!r}")
+        if self.tine not in ("spring", "rotary") and not Path(self.tine).is_file():
+            raise InputError(f"tine {self.tine!r}: not spring or rotary, and no such mesh file")
+        if self.tine == "rotary" and self.rotor_radius_m < ROTOR_TOOTH_M + 0.5 * self.tine_diameter_m:
+            raise InputError(f"rotor_radius_m ({self.rotor_radius_m * 1e3:g} mm) must be at least the tooth length {ROTOR_TOOTH_M * 1e3:g} mm "
+                             "plus the bar's radius")  # fmt: skip
         g = self.geometry()
         room = 2.0 * (LEAD_M + TIP_FORWARD_M + self.tine_diameter_m)  # the tine's knee trails its point; it starts and ends inside
-        if g["film_length_m"] + room > g["bin_length_m"]:
+        if self.tine == "spring" and g["film_length_m"] + room > g["bin_length_m"]:
             raise InputError(f"bin_length_m ({g['bin_length_m']:g} m) must be at least the film's length plus {room:g} m for the tine")
         if g["film_width_m"] + 2 * g["edge_band_m"] >= g["bin_width_m"]:
             raise InputError("the film and its buried bands must be narrower than the bin")
         if g["soil_depth_m"] < 2 * self.r_max_m:
             raise InputError(f"soil_depth_m must be at least one particle diameter ({2 * self.r_max_m:g} m)")
-        deepest = g["soil_depth_m"] - 0.5 * self.tine_diameter_m - 2.0 * self.r_max_m
+        deepest = g["soil_depth_m"] - 2.0 * self.r_max_m
         if self.working_depth_m > deepest:
-            raise InputError(f"working_depth_m ({self.working_depth_m * 1e3:g} mm) must leave a particle diameter of soil under the tine: "
-                             f"at most soil depth - tine radius - {2e3 * self.r_max_m:g} mm = {deepest * 1e3:.3g} mm here (a tine on the "
-                             f"floor grinds grains into itself)")  # fmt: skip
+            raise InputError(f"working_depth_m ({self.working_depth_m * 1e3:g} mm) must leave a particle diameter of soil under the tool: "
+                             f"at most soil depth - {2e3 * self.r_max_m:g} mm = {deepest * 1e3:.3g} mm here (a tine on the floor grinds "
+                             f"grains into itself)")  # fmt: skip
 
     def geometry(self) -> dict:
         g = {k: getattr(self, k) for k in ("bin_length_m", "bin_width_m", "soil_depth_m", "film_length_m", "film_width_m", "edge_band_m",
@@ -132,7 +177,7 @@ def segment_capsule(p0, p1, radius_m: float):
 def _prep_key(cfg: PickupConfig) -> str:
     from ..soilbed import scene_key
 
-    skip = {"working_depth_m", "speed_m_s", "tine_diameter_m", "lift_height_m", "frames", "usd_every", "usd_soil_every", "usd_display_width_m",
+    skip = {"working_depth_m", "speed_m_s", "tine_diameter_m", "rotor_radius_m", "rotor_speed_ratio", "tine_mesh_unit_m", "lift_height_m", "frames", "usd_every", "usd_soil_every", "usd_display_width_m",
             "speedup", "dt_s", "damping", "pace_max"}  # fmt: skip
     return scene_key(cfg, skip, __file__)
 
@@ -150,7 +195,7 @@ def _scene(cfg: PickupConfig, base, mass_scale: float):
     under = (pos[:, 0] > x0 - cfg.r_max_m) & (pos[:, 0] < x0 + g["film_length_m"] + cfg.r_max_m) & (pos[:, 1] > y0 - cfg.r_max_m) \
         & (pos[:, 1] < y0 + g["film_width_m"] + cfg.r_max_m)  # fmt: skip
     z_film = float((pos[under, 2] + radii[under]).max()) + 0.2e-3
-    sheet = rectangle_film(g["film_width_m"], g["film_length_m"], cfg.spacing_m, cfg.topology)
+    sheet = aged_sheet(cfg)
     film = Film(sheet.node_pos_m + np.array([x0, y0, z_film]), sheet.facet_nodes, sheet.bond_nodes, sheet.facet_bonds, sheet.topology,
                 sheet.spacing_m)  # fmt: skip
     material, pair, film_pair = cfg.soil_parts()
@@ -172,13 +217,137 @@ def _scene(cfg: PickupConfig, base, mass_scale: float):
     return film, builder, z_film
 
 
-def _tine(cfg: PickupConfig, z_surface: float, y_mid: float, x_start: float):
-    """The tine's two parts (shank, tip) as meshes, its point at the working depth under ``z_surface``, and that point [m]."""
+def aged_sheet(cfg: PickupConfig) -> Film:
+    """The film at the origin (x along the travel), with ``cfg.holes`` holes and ``cfg.cuts`` slits in its exposed part (between the buried bands)."""
+    g = cfg.geometry()
+    sheet = rectangle_film(g["film_width_m"], g["film_length_m"], cfg.spacing_m, cfg.topology)
+    if not (cfg.holes or cfg.cuts):
+        return sheet
+    exposed = ((0.0, g["edge_band_m"]), (g["film_length_m"], g["film_width_m"] - g["edge_band_m"]))
+    return aged_film(sheet, cfg.holes, cfg.hole_diameter_m, cfg.cuts, cfg.cut_length_m, seed=cfg.seed + 7, region_m=exposed)
+
+
+def _spring_tine(cfg: PickupConfig) -> list:
+    """The bent round spring tooth, its lowest point at the origin: [(name, trimesh)] of its two capsules (shank, tip)."""
     r = 0.5 * cfg.tine_diameter_m
-    point = np.array([x_start, y_mid, z_surface - cfg.working_depth_m])
+    point = np.array([0.0, 0.0, r])  # the axis end of the tip; the bar's lowest point is a radius under it
     knee = point - np.array([TIP_FORWARD_M, 0.0, -TIP_DROP_M])
     top = knee + np.array([0.0, 0.0, 0.04])
-    return mesh_shape(segment_capsule(knee, top, r)), mesh_shape(segment_capsule(knee, point, r)), point
+    return [("tine_shank", segment_capsule(knee, top, r)), ("tine_tip", segment_capsule(knee, point, r))]
+
+
+def _rotor_teeth(cfg: PickupConfig) -> list:
+    """The rotary picker: ROTOR_TEETH straight radial teeth of the tine bar, tips at ``rotor_radius_m``, about the origin (the rotor axis,
+    along y); one body per tooth (each tooth's own bounding box culls the contacts)."""
+    r = 0.5 * cfg.tine_diameter_m
+    parts = []
+    for k in range(ROTOR_TEETH):
+        phi = ROTOR_START_RAD + 2.0 * np.pi * k / ROTOR_TEETH  # from straight down, towards +x
+        d = np.array([np.sin(phi), 0.0, -np.cos(phi)])
+        parts.append((f"rotor_tooth_{k + 1}", segment_capsule(d * (cfg.rotor_radius_m - ROTOR_TOOTH_M), d * (cfg.rotor_radius_m - r), r)))
+    return parts
+
+
+def _user_tine(cfg: PickupConfig) -> list:
+    """A tine from a mesh file (``cfg.tine``) in units of ``cfg.tine_mesh_unit_m``, its lowest point at the origin."""
+    import trimesh
+
+    shape = mesh_shape(cfg.tine)  # checks the file and reads it
+    m = shape.mesh.copy()
+    m.apply_scale(cfg.tine_mesh_unit_m)
+    v = np.asarray(m.vertices)
+    low = v[np.argmin(v[:, 2])]
+    m.apply_translation(-low)
+    if float(np.ptp(v[:, 2])) * cfg.tine_mesh_unit_m <= 0.0 or not isinstance(m, trimesh.Trimesh):
+        raise InputError(f"tine mesh {cfg.tine!r} is flat (no height); a tine needs a volume or a surface with depth")
+    return [("tine", m)]
+
+
+def tool_parts(cfg: PickupConfig) -> list:
+    """The tool's parts [(name, trimesh)] in its own frame: the lowest point (spring, mesh) or the rotor axis (rotary) at the origin."""
+    if cfg.tine == "spring":
+        return _spring_tine(cfg)
+    if cfg.tine == "rotary":
+        return _rotor_teeth(cfg)
+    return _user_tine(cfg)
+
+
+def _place(parts: list, offset) -> list:
+    """(name, Shape) of each part moved by ``offset`` [m]."""
+    out = []
+    for name, m in parts:
+        m = m.copy()
+        m.apply_translation(np.asarray(offset, dtype=float))
+        out.append((name, mesh_shape(m)))
+    return out
+
+
+def tool_path(cfg: PickupConfig, g: dict, z_surface: float):
+    """(parts placed at t = 0, Motion, times (enter, pass, lift) [s], travel [m]) of the tool over the bin.
+
+    A spring or mesh tine is lowered DROP_M to its working depth LEAD_M before the film, drawn
+    forward to LEAD_M past it and lifted RISE_M, all at the forward speed. The rotor's axis (y)
+    is at the height where the teeth's tips reach the working depth; it turns at
+    ``rotor_speed_ratio`` x speed / radius, as a baler pickup (ratio > 0: the lowest tooth moves
+    forward, the front teeth rise out of the soil carrying what they hooked) or rolling
+    (ratio < 0: the lowest tooth moves back). It moves forward from where its first tooth enters
+    the soil LEAD_M before the film until the chord its teeth sweep reaches LEAD_M past it; then
+    it is lifted RISE_M, turning on.
+    """
+    parts = tool_parts(cfg)
+    y_mid = 0.5 * g["bin_width_m"]
+    x0 = 0.5 * (g["bin_length_m"] - g["film_length_m"])
+    speed = cfg.speed_m_s * cfg.speedup
+    travel = g["film_length_m"] + 2 * LEAD_M
+    if cfg.tine != "rotary":
+        start = np.array([x0 - LEAD_M, y_mid, z_surface - cfg.working_depth_m + DROP_M])
+        t0 = DROP_M / speed
+        t1 = t0 + travel / speed
+        t2 = t1 + RISE_M / speed
+        down = start - [0.0, 0.0, DROP_M]
+        keys = ((0.0, tuple(start.tolist()), (0, 0, 0)), (t0, tuple(down.tolist()), (0, 0, 0)),
+                (t1, tuple((down + [travel, 0, 0]).tolist()), (0, 0, 0)), (t2, tuple((down + [travel, 0, RISE_M]).tolist()), (0, 0, 0)))  # fmt: skip
+        return _place(parts, start), Motion(pivot_m=tuple(start.tolist()), keyframes=keys), (t0, t1, t2), travel
+    # the rotor: its tips reach the working depth at the bottom; a tooth enters where the tip circle cuts the surface
+    radius = cfg.rotor_radius_m
+    drop = min(max(cfg.working_depth_m, 0.0), radius)
+    half_chord = float(np.sqrt(max(radius**2 - (radius - drop) ** 2, 0.0)))
+    # the teeth sweep the chord [axis - half_chord, axis + half_chord]: from LEAD_M before the film to LEAD_M past it
+    sweep = max(travel - 2.0 * half_chord, 0.0)
+    center = np.array([x0 - LEAD_M + half_chord, y_mid, z_surface - cfg.working_depth_m + radius])
+    omega = -cfg.rotor_speed_ratio * speed / radius  # about +y a positive turn rolls forward
+    t1 = max(sweep, 1e-3) / speed
+    t2 = t1 + RISE_M / speed
+    keys = [(0.0, tuple(center.tolist()), (0.0, 0.0, 0.0))]
+    pieces = max(1, int(np.ceil(abs(omega) * t1 / (np.pi / 3))))  # keys at most 60 degrees apart: each segment's turn is unambiguous
+    for k in range(1, pieces + 1):
+        t = t1 * k / pieces
+        keys.append((t, tuple((center + [max(sweep, 1e-3) * k / pieces, 0, 0]).tolist()), (0.0, omega * t, 0.0)))
+    lift_pieces = max(1, int(np.ceil(abs(omega) * (t2 - t1) / (np.pi / 3))))
+    for k in range(1, lift_pieces + 1):
+        t = t1 + (t2 - t1) * k / lift_pieces
+        keys.append((t, tuple((center + [max(sweep, 1e-3), 0, speed * (t - t1)]).tolist()), (0.0, omega * t, 0.0)))
+    return _place(parts, center), Motion(pivot_m=tuple(center.tolist()), keyframes=tuple(keys)), (0.0, t1, t2), max(sweep, 1e-3)
+
+
+def _check_room(cfg: PickupConfig, g: dict, placed: list, motion: Motion, z_surface: float) -> None:
+    """InputError unless every part of the tool that reaches into the soil stays inside the bin over its path."""
+    from scipy.spatial.transform import Rotation
+
+    pivot0 = np.asarray(motion.pivot_m)
+    verts = np.concatenate([np.asarray(shape.mesh.vertices) for _, shape in placed])
+    keys = motion.keyframes
+    for (ta, pa, ra), (tb, pb, rb) in zip(keys[:-1], keys[1:]):
+        rel = Rotation.from_rotvec(rb) * Rotation.from_rotvec(ra).inv()
+        for frac in np.linspace(0.0, 1.0, 5):
+            rot = Rotation.from_rotvec(rel.as_rotvec() * frac) * Rotation.from_rotvec(ra)
+            x = np.asarray(pa) + frac * (np.asarray(pb) - np.asarray(pa)) + rot.apply(verts - pivot0)
+            low = x[x[:, 2] < z_surface + 2.0 * cfg.r_max_m]
+            if low.size and (low[:, 0].min() < 0.0 or low[:, 0].max() > g["bin_length_m"] or low[:, 1].min() < 0.0
+                             or low[:, 1].max() > g["bin_width_m"]):  # fmt: skip
+                raise InputError(f"the tool leaves the bin in the soil (x {low[:, 0].min() * 1e3:.1f} to {low[:, 0].max() * 1e3:.1f} mm, y "
+                                 f"{low[:, 1].min() * 1e3:.1f} to {low[:, 1].max() * 1e3:.1f} mm; bin {g['bin_length_m'] * 1e3:g} x "
+                                 f"{g['bin_width_m'] * 1e3:g} mm): make bin_length_m / bin_width_m larger or the film or tool smaller")  # fmt: skip
 
 
 def _relax_film(model, solver, state, control, steps: int = 20_000) -> None:
@@ -200,6 +369,7 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
     from ..solver import Solver
 
     g = cfg.geometry()
+    _check_room(cfg, g, *tool_path(cfg, g, g["soil_depth_m"])[:2], g["soil_depth_m"])  # before any kernel runs (the surface: about there)
     material, pair, _ = cfg.soil_parts()
     key = _prep_key(cfg)
     bed_path = cache_dir() / f"pickup_base_{key}.npz"
@@ -213,35 +383,23 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
         base.save(bed_path)
     film, builder, z_film = _scene(cfg, base, cfg.mass_scale)
     z_surface = float(base.stats["surface_height_m"])
-    x0 = 0.5 * (g["bin_length_m"] - g["film_length_m"])
-    x_start = x0 - LEAD_M
-    travel = g["film_length_m"] + 2 * LEAD_M
-    # the tine enters the soil ahead of the film: it starts DROP_M above its working depth and is lowered there,
-    # then drawn forward, then lifted (all at the forward speed)
-    shank, tip, point = _tine(cfg, z_surface + DROP_M, 0.5 * g["bin_width_m"], x_start)
+    placed, motion, (t0, t1, t2), travel = tool_path(cfg, g, z_surface)
     speed = cfg.speed_m_s * cfg.speedup
-    t0 = DROP_M / speed
-    t1 = t0 + travel / speed
-    t2 = t1 + RISE_M / speed
-    pivot = tuple(point.tolist())
-    down = point - [0.0, 0.0, DROP_M]
-    motion = Motion(pivot_m=pivot, keyframes=((0.0, pivot, (0, 0, 0)), (t0, tuple(down.tolist()), (0, 0, 0)),
-                                              (t1, tuple((down + [travel, 0, 0]).tolist()), (0, 0, 0)),
-                                              (t2, tuple((down + [travel, 0, RISE_M]).tolist()), (0, 0, 0))))  # fmt: skip
-    builder.add_body("tine_shank", shank, motion, friction=cfg.film_friction)
-    builder.add_body("tine_tip", tip, motion, friction=cfg.film_friction)
+    for name, shape in placed:
+        builder.add_body(name, shape, motion, friction=cfg.film_friction)
     model = builder.finalize(cfg.device)
     solver = Solver(model, damping=cfg.damping, gravity_m_s2=(0.0, 0.0, -cfg.gravity_m_s2), self_contact=cfg.self_contact)
+    if cfg.air_drag_coefficient > 0.0:  # a lifted 10 um film feels more air than weight (see mulchwarp.forces.AirDrag)
+        solver.add_force_term(AirDrag(model, cfg.air_drag_coefficient))
     # the burial: settled once on a twin model whose film is 100 x heavier (a 10x longer step), kept on disk
     path = cache_dir() / f"pickup_{key}.npz"
     kept = load_prepared(path, model)
     if kept is None:
         _, twin_builder, _ = _scene(cfg, base, 100.0)
-        # the tine stands 0.2 m above the bin while the edges settle (the same bodies, so the state fits the run's model)
+        # the tool stands 0.2 m above the bin while the edges settle (the same bodies, so the state fits the run's model)
         up = np.array([0.0, 0.0, 0.2])
-        away_shank, away_tip, _ = _tine(cfg, z_surface + DROP_M + 0.2, 0.5 * g["bin_width_m"], x_start)
-        twin_builder.add_body("tine_shank", away_shank, Motion(pivot_m=tuple((point + up).tolist())))
-        twin_builder.add_body("tine_tip", away_tip, Motion(pivot_m=tuple((point + up).tolist())))
+        for name, shape in _place(tool_parts(cfg), np.asarray(motion.pivot_m) + up):
+            twin_builder.add_body(name, shape, Motion(pivot_m=tuple((np.asarray(motion.pivot_m) + up).tolist())))
         twin = twin_builder.finalize(cfg.device)
         # gravity on the film too: it drapes into the hollows of the surface while the edges settle (it falls as fast
         # whatever its mass; its weight, 0.9 Pa at x100, is nothing to the soil)
@@ -266,7 +424,12 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
     eye = np.tile(np.eye(3), (model.bodies.count, 1, 1))
     state.body_rotation.assign(eye)
     state.body_rotation_prev.assign(eye)
+    tool_names = [name for name, _ in placed]
     dt = cfg.dt_s if cfg.dt_s is not None else cfg.dt_safety * solver.stable_dt_s
+    if cfg.dt_s is None:
+        # a fast tool (a rotor's tips) moves at most half a film node's radius per step: a node it meets is pushed out gently,
+        # not kicked out from deep inside (which flings it off at hundreds of m/s)
+        dt = min(dt, 0.5 * model.node_radius_m / max(control.max_drive_speed_m_s, 1e-12))
     model.check_time_step(dt)
     film_mass = model.node_mass_np
     lifted = z_surface + cfg.lift_height_m
@@ -283,7 +446,7 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
         def f(ctx) -> float:
             m = ctx.measurement
             total = 0.0
-            for b in ("tine_shank", "tine_tip"):
+            for b in tool_names:
                 total += m.body_force_N[b][axis] + (m.soil["body_force_N"][b][axis] if m.soil is not None else 0.0)
             return sign * total  # draft: the resistance against the forward (+x) motion, positive
 
@@ -309,13 +472,13 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
         columns={"tine_draft_N": tine_force(0, -1.0), "tine_vertical_N": tine_force(2, 1.0), "film_lifted_fraction": lifted_fraction,
                  "fragments": fragments, "tine_x_m": lambda ctx: float(ctx.state.body_pivot.numpy()[-1, 0]),
                  "tine_z_m": lambda ctx: float(ctx.state.body_pivot.numpy()[-1, 2])},  # fmt: skip
-        load_body="tine_tip",
-        body_velocity_m_s={"tine_tip": (speed, 0.0, 0.0), "tine_shank": (speed, 0.0, 0.0)},
+        load_body=tool_names[-1],
+        body_velocity_m_s={n: (speed, 0.0, 0.0) for n in tool_names},
         initial_state=state,
         usd_soil_every=cfg.usd_soil_every,
     )
     setup = ProtocolSetup(cfg, film, model, solver, control, spec)
-    setup.scene = dict(info, surface_height_m=z_surface, film_height_m=z_film, travel_m=travel, enter_time_s=t0, pass_time_s=t1, lift_time_s=t2)
+    setup.scene = dict(info, tool_bodies=tool_names, surface_height_m=z_surface, film_height_m=z_film, travel_m=travel, enter_time_s=t0, pass_time_s=t1, lift_time_s=t2)
     return setup
 
 
@@ -372,7 +535,14 @@ def summarize(setup, result, resolved: dict, reference, out: Path) -> dict:
         "scene": {k: v for k, v in scene.items() if k != "core_box_m"},
         "working_depth_m": cfg.working_depth_m,
         "speed_m_s": cfg.speed_m_s * cfg.speedup,
-    }
+        "speed_km_h": cfg.speed_m_s * cfg.speedup * 3.6,
+        "tool": cfg.tine,
+        "tool_bodies": list(scene.get("tool_bodies", [])),
+        "film_area_m2": float(setup.film.facet_area_m2.sum()),
+        "aged": {"holes": cfg.holes, "hole_diameter_m": cfg.hole_diameter_m, "cuts": cfg.cuts, "cut_length_m": cfg.cut_length_m,
+                 "weibull_modulus": cfg.weibull_modulus,
+                 "area_removed_fraction": 1.0 - float(setup.film.facet_area_m2.sum()) / (cfg.geometry()["film_length_m"] * cfg.geometry()["film_width_m"])},
+    }  # fmt: skip
     return summary
 
 
@@ -393,7 +563,8 @@ def write_pictures(setup, result, summary: dict, out: Path, reference=None) -> N
     b.set_ylabel("fraction")
     b.legend(fontsize=8)
     cfg = setup.config
-    fig.suptitle(f"tine pickup: {cfg.tine_diameter_m * 1e3:g} mm tine at {cfg.working_depth_m * 1e3:g} mm, {cfg.speed_m_s * 3.6:g} km/h: "
+    tool = {"spring": "spring tine", "rotary": "rotary picker"}.get(cfg.tine, Path(cfg.tine).name)
+    fig.suptitle(f"pickup: {cfg.tine_diameter_m * 1e3:g} mm {tool} at {cfg.working_depth_m * 1e3:g} mm, {cfg.speed_m_s * 3.6:g} km/h: "
                  f"{100 * summary['lifted_fraction']:.0f}% lifted, {summary['fragments']} pieces", fontsize=9)  # fmt: skip
     save_figure(fig, out / "curve.png")
     plt.close(fig)
@@ -412,7 +583,7 @@ def format_summary(summary: dict) -> str:
         f"left on/in the soil {100 * summary['left_in_soil_fraction']:.1f}%; {summary['fragments']} pieces, {summary['broken_bonds']} broken bonds",
         f"draft peak {summary['peak_draft_N']:.3g} N, mean {summary['mean_draft_N']:.3g} N; soil moved: {summary['soil_particles_moved']} of "
         f"{summary['soil_particles']} particles",
-        f"largest penetration: film into the tine {summary['max_penetration_m'] * 1e6:.2g} um, soil into bodies "
+        f"largest penetration: film into the tool {summary['max_penetration_m'] * 1e6:.2g} um, soil into the tool and walls "
         f"{100 * summary['max_soil_body_overlap_ratio']:.2g}% r, soil into film {100 * summary['max_soil_film_overlap_ratio']:.2g}% r",
         f"{summary['steps']} steps in {summary['wall_time_s']:.1f} s = {summary['steps_per_second']:.4g} steps/s on {summary['device']}",
     ])  # fmt: skip
