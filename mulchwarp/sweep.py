@@ -15,6 +15,10 @@ suffixes) and a parameter space::
     [grid]                      # explicit lists; their cartesian product
     bond_strength_MPa = [8.0, 9.9, 12.0]
 
+    [[cases]]                   # named variants (optional; each one a table of overrides, times the grid)
+    case = "buried deeper"
+    edge_cover_mm = 10
+
     [sample]                    # random or Latin-hypercube samples over ranges
     method = "lhs"              # or "random"
     count = 8
@@ -58,7 +62,7 @@ DEFAULT_RESPONSES = {
     "tensile": ["elongation_at_separation", "peak_force_N", "initial_stiffness_N_per_m", "tensile_strength_MPa"],
     "tear": ["mean_tear_force_N", "peak_tear_force_N", "tear_elongation"],
 }
-SPEC_KEYS = {"protocol", "usd", "seeds", "responses", "base", "grid", "sample", "name"}
+SPEC_KEYS = {"protocol", "usd", "seeds", "responses", "base", "grid", "sample", "name", "cases"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,6 +88,7 @@ class SweepSpec:
     write_usd: bool
     responses: tuple
     source: str = "sweep spec"
+    cases: tuple = ()  # named variants: dicts of overrides with a "case" label
 
 
 def load_toml(path, what: str) -> dict:
@@ -133,7 +138,14 @@ def load_sweep_spec(path) -> SweepSpec:
     if any(not isinstance(s, int) or s < 0 for s in seeds):
         raise InputError(f"{path}: seeds must be non-negative integers, got {list(seeds)}")
     responses = tuple(data.get("responses", DEFAULT_RESPONSES.get(protocol, ())))
-    spec = SweepSpec(protocol, dict(data.get("base", {})), grid, sample, seeds, bool(data.get("usd", True)), responses, str(path))
+    cases = data.get("cases", [])
+    if not isinstance(cases, list) or any(not isinstance(c, dict) for c in cases):
+        raise InputError(f"{path}: cases must be a list of tables ([[cases]] blocks), got {cases!r}")
+    labels = [str(c.get("case", "")) for c in cases]
+    if any(not lab for lab in labels) or len(set(labels)) != len(labels):
+        raise InputError(f"{path}: every [[cases]] block needs its own case = \"label\", got {labels}")
+    spec = SweepSpec(protocol, dict(data.get("base", {})), grid, sample, seeds, bool(data.get("usd", True)), responses, str(path),
+                     tuple(dict(c) for c in cases))  # fmt: skip
     expand_trials(spec)  # validates every trial's config
     return spec
 
@@ -155,7 +167,7 @@ def _samples(sample: dict) -> list:
 
 
 def expand_trials(spec: SweepSpec) -> list:
-    """Every trial of the spec: grid points x samples x seeds, each config validated."""
+    """Every trial of the spec: cases x grid points x samples x seeds, each config validated."""
     from .config import config_from_dict
     from .protocols import get
 
@@ -163,11 +175,11 @@ def expand_trials(spec: SweepSpec) -> list:
     names = list(spec.grid)
     points = [dict(zip(names, values)) for values in itertools.product(*(spec.grid[k] for k in names))] or [{}]
     trials, seen = [], set()
-    for point in points:
+    for case, point in itertools.product(spec.cases or ({},), points):
         for sample in _samples(spec.sample):
             for seed in spec.seeds or (None,):
-                params = {**point, **sample, **({"seed": seed} if seed is not None else {})}
-                merged = {**spec.base, **params}
+                params = {**case, **point, **sample, **({"seed": seed} if seed is not None else {})}
+                merged = {**spec.base, **{k: v for k, v in params.items() if k != "case"}}
                 try:
                     cfg = config_from_dict(protocol.config_cls, merged, source=f"{spec.source} (trial {params})")
                 except InputError:
@@ -348,7 +360,24 @@ def plot_sweep(out: Path, spec: SweepSpec, trials: list, results: dict) -> None:
     varied = [k for k in sorted({k for t in trials for k in t.params}) if len({str(t.params.get(k)) for t in trials}) > 1]
     ok = [t for t in trials if results.get(t.key, {}).get("status") in ("separated", "max_elongation")]
     responses = [r for r in spec.responses if any(isinstance(results[t.key]["summary"].get(r), (int, float)) for t in ok)]
-    if ok and varied and responses:
+    if ok and responses and spec.cases:  # named variants: one bar per trial, labelled by its case (and grid point)
+        plt = _pyplot()
+        labels = [", ".join([str(t.params.get("case", ""))] + [f"{k} {t.params[k]}" for k in varied if k != "case"]) for t in ok]
+        fig, axes = plt.subplots(1, len(responses), figsize=(2.6 * len(responses) + 2.5, 0.35 * len(ok) + 1.4), squeeze=False,
+                                 sharey=True, layout="constrained")  # fmt: skip
+        for j, resp in enumerate(responses):
+            ax = axes[0, j]
+            y = [results[t.key]["summary"].get(resp) for t in ok]
+            ax.barh(range(len(ok)), [v if isinstance(v, (int, float)) else np.nan for v in y], color="tab:blue")
+            ax.set_yticks(range(len(ok)), labels, fontsize=7)
+            ax.set_xlabel(resp, fontsize=8)
+            ax.tick_params(axis="x", labelsize=7)
+            ax.grid(alpha=0.3, axis="x")
+        axes[0, 0].invert_yaxis()
+        fig.suptitle(f"sweep of {spec.protocol}: {len(ok)} of {len(trials)} trials", fontsize=10)
+        _save(fig, out / "sweep.png")
+        plt.close(fig)
+    elif ok and varied and responses:
         plt = _pyplot()
         fig, axes = plt.subplots(len(responses), len(varied), figsize=(3.6 * len(varied) + 0.5, 2.8 * len(responses) + 0.5),
                                  squeeze=False, layout="constrained")  # fmt: skip

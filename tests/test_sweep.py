@@ -136,3 +136,25 @@ def test_fit_recovers_the_parameters_of_a_curve_from_30_percent_away(tmp_path, c
     assert main(["tensile", "--config", str(tmp_path / "fit" / "fitted.toml"), "--no-usd", "--quiet", "--out", str(out)]) == 0
     history = _rows(tmp_path / "fit" / "history.csv")
     assert len(history) == report["evaluations"] and (tmp_path / "fit" / "fit.png").exists()
+
+
+def test_named_cases_times_the_grid_reach_each_trials_config(tmp_path, client):
+    spec_path = tmp_path / "cases.toml"
+    spec_path.write_text(f'protocol = "tensile"\nusd = false\n[base]\n{BASE}[grid]\nyoungs_modulus_MPa = [5.0, 8.0]\n'
+                         '[[cases]]\ncase = "weak"\nbond_strength_MPa = 6.0\n[[cases]]\ncase = "strong"\nbond_strength_MPa = 12.0\n')  # fmt: skip
+    spec = load_sweep_spec(spec_path)
+    from mulchwarp.sweep import expand_trials
+
+    trials = expand_trials(spec)
+    assert sorted((t.params["case"], t.params["youngs_modulus_MPa"]) for t in trials) == [("strong", 5.0), ("strong", 8.0), ("weak", 5.0),
+                                                                                          ("weak", 8.0)]  # fmt: skip
+    assert all("case" not in t.config and t.config["bond_strength_MPa"] == (6.0 if t.params["case"] == "weak" else 12.0) for t in trials)
+    out = tmp_path / "sweep"
+    run_sweep(spec, out, client=client)
+    rows = _rows(out / "results.csv")
+    peak = {(r["case"], float(r["youngs_modulus_MPa"])): float(r["peak_force_N"]) for r in rows}
+    assert peak[("strong", 5.0)] > peak[("weak", 5.0)] and peak[("strong", 8.0)] > peak[("weak", 8.0)]
+    assert (out / "sweep.png").exists()
+    spec_path.write_text(f'protocol = "tensile"\n[base]\n{BASE}[[cases]]\ncase = "a"\n[[cases]]\ncase = "a"\nwidth_mm = 5\n')
+    with pytest.raises(Exception, match="own case"):
+        load_sweep_spec(spec_path)
