@@ -324,6 +324,7 @@ class UsdRun:
         soil_pos_m: (F, P', 3) float32 positions of the soil particles written (every ``soil_every``-th), or None.
         soil_radius_m: (P',) their radii [m], or None.
         body_matrix: (F, B, 4, 4) world transforms of the bodies (x = M @ (y, 1)), or None.
+        body_meshes: [(name, (V, 3) points as built, (T, 3) triangles)] of the bodies with a mesh (planes: their display quad, split).
     """
 
     time_codes: np.ndarray
@@ -338,6 +339,7 @@ class UsdRun:
     soil_pos_m: np.ndarray | None = None
     soil_radius_m: np.ndarray | None = None
     body_matrix: np.ndarray | None = None
+    body_meshes: list = dataclasses.field(default_factory=list)
 
     @property
     def frame_count(self) -> int:
@@ -400,14 +402,27 @@ def read_run_usd(path) -> UsdRun:
         soil_radius = 0.5 * np.array(sp.GetWidthsAttr().Get(), dtype=np.float64)
         sattr = sp.GetPointsAttr()
         soil_pos = np.stack([np.array(sattr.Get(t), dtype=np.float32).reshape(-1, 3) for t in codes]) if codes.size else np.zeros((0, len(soil_radius), 3), np.float32)
-    body_matrix = None
+    body_matrix, body_meshes = None, []
     bodies_prim = stage.GetPrimAtPath("/Run/Bodies")
     if bodies_prim and codes.size:
         ops = [UsdGeom.Xformable(c).GetOrderedXformOps() for c in bodies_prim.GetChildren()]
         if ops and all(o for o in ops):
             body_matrix = np.stack([[np.array(o[0].Get(t), dtype=np.float64).T for o in ops] for t in codes])
+        for c in bodies_prim.GetChildren():
+            bm = UsdGeom.Mesh(stage.GetPrimAtPath(c.GetPath().AppendChild("Mesh")))
+            if not bm:
+                continue
+            pts = np.array(bm.GetPointsAttr().Get(), dtype=np.float64).reshape(-1, 3)
+            counts = np.array(bm.GetFaceVertexCountsAttr().Get(), dtype=np.int64)
+            idx = np.array(bm.GetFaceVertexIndicesAttr().Get(), dtype=np.int64)
+            tris, at = [], 0
+            for n in counts:  # fan-split polygons (a plane's quad) into triangles
+                tris += [(idx[at], idx[at + j], idx[at + j + 1]) for j in range(1, n - 1)]
+                at += n
+            body_meshes.append((c.GetName(), pts, np.array(tris, dtype=np.int64).reshape(-1, 3)))
     return UsdRun(
         body_matrix=body_matrix,
+        body_meshes=body_meshes,
         soil_pos_m=soil_pos,
         soil_radius_m=soil_radius,
         time_codes=codes,

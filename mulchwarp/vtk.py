@@ -8,7 +8,8 @@ carries the largest of its bonds') and ``intact`` (1/0), and point data
 ``displacement_m`` (from the rest position). A run with soil also gets
 ``RUN/vtk/soil_00000.vtu ...`` (the particles written to the USD, as vertices with point
 data ``radius_m``; show them with ParaView's Glyph filter, sphere, scale by radius), as
-part 1 of the same collection.
+part 1 of the same collection, and each body (tool, walls) ``body_<name>_00000.vtu ...``, its
+triangles posed at each frame, as parts 2, 3, ...
 """
 
 from __future__ import annotations
@@ -78,6 +79,15 @@ def export_vtk(run_dir, out_dir=None) -> Path:
             meshio.write(stmp, smesh, file_format="vtu")
             os.replace(stmp, out / sname)
             entries.append((float(run.time_s[k]), sname, 1))
+        if run.body_matrix is not None:
+            for b, (bname, pts, tris) in enumerate(run.body_meshes):
+                m = run.body_matrix[k, b]
+                bmesh = meshio.Mesh(points=pts @ m[:3, :3].T + m[:3, 3], cells=[("triangle", tris)])
+                name_b = f"body_{bname}_{k:05d}.vtu"
+                btmp = out / f".{name_b}.tmp.vtu"
+                meshio.write(btmp, bmesh, file_format="vtu")
+                os.replace(btmp, out / name_b)
+                entries.append((float(run.time_s[k]), name_b, 2 + b))
     pvd = out / f"{base.name or 'run'}.pvd"
     lines = ['<?xml version="1.0"?>', '<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">', "  <Collection>"]
     lines += [f'    <DataSet timestep="{t:.9g}" group="" part="{part}" file={quoteattr(name)}/>' for t, name, part in entries]

@@ -55,4 +55,11 @@ def test_rolling_resistance_and_friction_steepen_the_heap(tmp_path):
     assert run.soil_pos_m.shape[1] == high["particles"] + high["base_particles"] and run.node_pos_m.shape[1] == 0
     export_vtk(tmp_path / "high")
     assert sorted((tmp_path / "high" / "vtk").glob("soil_*.vtu")) and not sorted((tmp_path / "high" / "vtk").glob("frame_*.vtu"))
+    import meshio  # the tube is exported posed: lifted at the last frame by the height the USD's pose says
+
+    tubes = sorted((tmp_path / "high" / "vtk").glob("body_tube_*.vtu"))
+    first, last = meshio.read(tubes[0]).points, meshio.read(tubes[-1]).points
+    k = [name for name, _, _ in run.body_meshes].index("tube")
+    assert len(tubes) == run.frame_count and last[:, 2].min() - first[:, 2].min() == pytest.approx(run.body_matrix[-1, k, 2, 3], abs=1e-9)
+    assert run.body_matrix[-1, k, 2, 3] > 0
     assert (tmp_path / "high" / "side.png").is_file()
