@@ -1,16 +1,18 @@
-"""Residual-film recovery: a spring tine drawn through a soil bin picks up (or tears) a PE mulch film with buried edges.
+"""Residual-film recovery: a tine drawn through a soil bin picks up (or tears) a PE mulch film with buried edges.
 
 A 50 x 30 mm film of the paper's PE lies on 15 mm of poured soil in a 120 x 50 mm bin, its two
 long edges buried under 5 mm of soil (as mulch film is laid); a bent round spring tooth
-(6 mm bar) is lowered to 5 mm below the surface ahead of the film, drawn through at 5 km/h
-and lifted. Writes a run folder with curve.csv (draft and vertical force, film lifted,
-fragments), summary.json (fraction lifted, pieces, draft), curve.png, side.png, top.png and
-the USD with soil, film and tine. Any STL/OBJ tine can be used through the Python API
-(mulchwarp.protocols.pickup builds the scene; ModelBuilder.add_body takes a mesh file).
+(6 mm bar) is lowered until its lowest point is 5 mm below the surface ahead of the film,
+drawn through at 5 km/h and lifted; still air acts on the film. Writes a run folder with
+curve.csv (draft and vertical force, film lifted, fragments), summary.json (fraction lifted,
+pieces, draft, penetrations), curve.png, side.png, top.png, the USD with soil, film and tine
+(and animation.gif with --animate). The tool can be a rotor (--tine rotary) or any mesh file
+(--tine my_tooth.stl, in mm); the film can be aged (--holes, --cuts, --weibull-modulus).
 
-    python scenes/tine_pickup.py --preview                # a tiny bin, about a minute on 2 CPU cores
+    python scenes/tine_pickup.py --preview --animate      # a tiny bin, about a minute on 2 CPU cores
     python scenes/tine_pickup.py                          # the default bin (first run pours and buries; cached)
-    python scenes/tine_pickup.py --depth-mm 10 --speed-km-h 3
+    python scenes/tine_pickup.py --depth-mm 9 --speed-km-h 3
+    python scenes/tine_pickup.py --tine rotary
 """
 
 import argparse

@@ -44,6 +44,7 @@ def test_preview_run_folder_and_mass_bookkeeping(depth_runs):
     # the pieces add up to the film: lifted + left = 1, fragment masses sum to the film's
     assert summary["lifted_fraction"] + summary["left_in_soil_fraction"] == pytest.approx(1.0)
     assert summary["fragment_mass_sum_kg"] == pytest.approx(summary["film_mass_kg"], rel=1e-12)
+    assert 0.0 <= summary["torn_off_left_fraction"] <= summary["left_in_soil_fraction"]
     assert summary["mean_draft_N"] > 0  # the soil resists the tine
 
 

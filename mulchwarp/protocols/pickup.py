@@ -502,7 +502,12 @@ def summarize(setup, result, resolved: dict, reference, out: Path) -> dict:
         sizes = np.bincount(comp, weights=mass)
         pieces = sizes[np.bincount(comp) >= 3]
         high = pos[:, 2] > surface + cfg.lift_height_m
+        # the main piece: the one that carries the most lifted mass (nothing lifted: the largest); the rest is torn off
+        lifted_by = np.bincount(comp, weights=mass * high, minlength=sizes.size)
+        main = int(np.argmax(lifted_by)) if lifted_by.max() > 0 else int(np.argmax(sizes))
+        torn_left = float(mass[(comp != main) & ~high].sum() / mass.sum())
     else:
+        torn_left = None
         sizes = np.array([mass.sum()])
         pieces = np.array([])
         last = float(lifted[-1]) if lifted.size else 0.0
@@ -518,6 +523,7 @@ def summarize(setup, result, resolved: dict, reference, out: Path) -> dict:
         **common_summary(result, model, float(np.abs(f).max()) if f.size else 0.0, resolved, out, warn=False),
         "lifted_fraction": float(mass[high].sum() / mass.sum()),
         "left_in_soil_fraction": float(mass[~high].sum() / mass.sum()),
+        "torn_off_left_fraction": torn_left,  # film mass torn off the main piece and left on or in the soil
         "lift_height_m": cfg.lift_height_m,
         "fragments": int(pieces.size) if intact is not None else int(result.column("fragments")[-1]),
         "fragment_mass_fractions": sorted((pieces / mass.sum()).round(6).tolist(), reverse=True),
@@ -580,7 +586,9 @@ def format_summary(summary: dict) -> str:
     return "\n".join([
         f"status: {summary['status']} ({summary['message']})",
         f"film lifted {100 * summary['lifted_fraction']:.1f}% (above the surface + {summary['lift_height_m'] * 1e3:g} mm), "
-        f"left on/in the soil {100 * summary['left_in_soil_fraction']:.1f}%; {summary['fragments']} pieces, {summary['broken_bonds']} broken bonds",
+        f"left on/in the soil {100 * summary['left_in_soil_fraction']:.1f}%"
+        + (f" ({100 * summary['torn_off_left_fraction']:.1f}% torn off)" if summary.get("torn_off_left_fraction") is not None else "")
+        + f"; {summary['fragments']} pieces, {summary['broken_bonds']} broken bonds",
         f"draft peak {summary['peak_draft_N']:.3g} N, mean {summary['mean_draft_N']:.3g} N; soil moved: {summary['soil_particles_moved']} of "
         f"{summary['soil_particles']} particles",
         f"largest penetration: film into the tool {summary['max_penetration_m'] * 1e6:.2g} um, soil into the tool and walls "
