@@ -244,7 +244,8 @@ def scalar_items(summary: dict) -> dict:
 def write_results(path: Path, trials: list, results: dict) -> None:
     """results.csv: one row per trial in spec order (pending trials have status 'pending'); written atomically."""
     params = sorted({k for t in trials for k in t.params})
-    scalars = sorted({k for r in results.values() for k in scalar_items(r.get("summary", {}))} - {"status"})
+    # a summary key named like a varied parameter (pickup's speed_km_h) is the parameter's column: one column per name
+    scalars = sorted({k for r in results.values() for k in scalar_items(r.get("summary", {}))} - {"status", "message", "wall_s", *params})
     cols = ["trial", "folder", *params, "status", "message", "wall_s", *scalars]
     tmp = path.with_name(f".{path.name}.tmp")
     with open(tmp, "w", newline="") as fh:

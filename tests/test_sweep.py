@@ -140,7 +140,7 @@ def test_fit_recovers_the_parameters_of_a_curve_from_30_percent_away(tmp_path, c
 
 def test_named_cases_times_the_grid_reach_each_trials_config(tmp_path, client):
     spec_path = tmp_path / "cases.toml"
-    spec_path.write_text(f'protocol = "tensile"\nusd = false\n[base]\n{BASE}[grid]\nyoungs_modulus_MPa = [5.0, 8.0]\n'
+    spec_path.write_text(f'protocol = "tensile"\nusd = false\n[base]\n{BASE}[grid]\nyoungs_modulus_MPa = [5.0, 8.0]\ndevice = ["cpu"]\n'
                          '[[cases]]\ncase = "weak"\nbond_strength_MPa = 6.0\n[[cases]]\ncase = "strong"\nbond_strength_MPa = 12.0\n')  # fmt: skip
     spec = load_sweep_spec(spec_path)
     from mulchwarp.sweep import expand_trials
@@ -152,6 +152,9 @@ def test_named_cases_times_the_grid_reach_each_trials_config(tmp_path, client):
     out = tmp_path / "sweep"
     run_sweep(spec, out, client=client)
     rows = _rows(out / "results.csv")
+    with open(out / "results.csv") as fh:
+        header = fh.readline().strip().split(",")
+    assert len(header) == len(set(header))  # one column per name (the summary's "device" is the grid's column)
     peak = {(r["case"], float(r["youngs_modulus_MPa"])): float(r["peak_force_N"]) for r in rows}
     assert peak[("strong", 5.0)] > peak[("weak", 5.0)] and peak[("strong", 8.0)] > peak[("weak", 8.0)]
     assert (out / "sweep.png").exists()
