@@ -57,6 +57,15 @@ def test_nothing_passes_into_the_tine(depth_runs, depth):
         assert s["max_soil_film_overlap_ratio"] < 0.1
 
 
+@pytest.mark.parametrize("depth", DEPTHS_MM)
+def test_the_tine_starts_clear_of_the_soil(depth_runs, depth):
+    folder, _ = depth_runs[depth]
+    header = (folder / "curve.csv").read_text().splitlines()[0].split(",")
+    first = np.loadtxt(folder / "curve.csv", delimiter=",", skiprows=1, max_rows=1)
+    cols = [i for i, c in enumerate(header) if c.startswith("tine_") and "_soil_force_" in c]
+    assert cols and np.all(first[cols] == 0.0)  # a tool that starts among the grains kicks them off at t = 0
+
+
 def test_a_deeper_tine_pulls_harder_moves_more_soil_and_lifts_no_less(depth_runs):
     s = [depth_runs[d][1] for d in DEPTHS_MM]
     draft = [x["mean_draft_N"] for x in s]

@@ -282,10 +282,11 @@ def _place(parts: list, offset) -> list:
     return out
 
 
-def tool_path(cfg: PickupConfig, g: dict, z_surface: float):
+def tool_path(cfg: PickupConfig, g: dict, z_surface: float, clear_z: float = -np.inf):
     """(parts placed at t = 0, Motion, times (enter, pass, lift) [s], travel [m]) of the tool over the bin.
 
-    A spring or mesh tine is lowered DROP_M to its working depth LEAD_M before the film, drawn
+    A spring or mesh tine starts with its lowest point DROP_M above its working depth, or at
+    ``clear_z`` (above the grains under it) if that is higher, and is lowered to the working depth LEAD_M before the film, drawn
     forward to LEAD_M past it and lifted RISE_M, all at the forward speed. The rotor's axis (y)
     is at the height where the teeth's tips reach the working depth; it turns at
     ``rotor_speed_ratio`` x speed / radius, as a baler pickup (ratio > 0: the lowest tooth moves
@@ -300,11 +301,12 @@ def tool_path(cfg: PickupConfig, g: dict, z_surface: float):
     speed = cfg.speed_m_s * cfg.speedup
     travel = g["film_length_m"] + 2 * LEAD_M
     if cfg.tine != "rotary":
-        start = np.array([x0 - LEAD_M, y_mid, z_surface - cfg.working_depth_m + DROP_M])
-        t0 = DROP_M / speed
+        drop = max(DROP_M, clear_z - (z_surface - cfg.working_depth_m))
+        start = np.array([x0 - LEAD_M, y_mid, z_surface - cfg.working_depth_m + drop])
+        t0 = drop / speed
         t1 = t0 + travel / speed
         t2 = t1 + RISE_M / speed
-        down = start - [0.0, 0.0, DROP_M]
+        down = start - [0.0, 0.0, drop]
         keys = ((0.0, tuple(start.tolist()), (0, 0, 0)), (t0, tuple(down.tolist()), (0, 0, 0)),
                 (t1, tuple((down + [travel, 0, 0]).tolist()), (0, 0, 0)), (t2, tuple((down + [travel, 0, RISE_M]).tolist()), (0, 0, 0)))  # fmt: skip
         return _place(parts, start), Motion(pivot_m=tuple(start.tolist()), keyframes=keys), (t0, t1, t2), travel
@@ -327,7 +329,12 @@ def tool_path(cfg: PickupConfig, g: dict, z_surface: float):
     for k in range(1, lift_pieces + 1):
         t = t1 + (t2 - t1) * k / lift_pieces
         keys.append((t, tuple((center + [max(sweep, 1e-3), 0, speed * (t - t1)]).tolist()), (0.0, omega * t, 0.0)))
-    return _place(parts, center), Motion(pivot_m=tuple(center.tolist()), keyframes=tuple(keys)), (0.0, t1, t2), max(sweep, 1e-3)
+    placed = _place(parts, center)
+    lowest = min(float(np.asarray(sh.mesh.vertices)[:, 2].min()) for _, sh in placed)
+    if lowest < clear_z:
+        raise InputError(f"rotary: at working_depth_m {cfg.working_depth_m * 1e3:g} mm a tooth starts in the soil ({(clear_z - lowest) * 1e3:.1f} mm "
+                         f"below the grains' tops); use a smaller depth or a larger rotor_radius_m (now {radius * 1e3:g} mm)")  # fmt: skip
+    return placed, Motion(pivot_m=tuple(center.tolist()), keyframes=tuple(keys)), (0.0, t1, t2), max(sweep, 1e-3)
 
 
 def _check_room(cfg: PickupConfig, g: dict, placed: list, motion: Motion, z_surface: float) -> None:
@@ -383,7 +390,12 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
         base.save(bed_path)
     film, builder, z_film = _scene(cfg, base, cfg.mass_scale)
     z_surface = float(base.stats["surface_height_m"])
-    placed, motion, (t0, t1, t2), travel = tool_path(cfg, g, z_surface)
+    # the tool starts clear of every grain (a tool that starts in the soil kicks grains off at t = 0): its lowest point 1 mm
+    # above the highest grain within 20 mm of its start (the burial's cover stays in the bands beside the tine's track)
+    x_start = 0.5 * (g["bin_length_m"] - g["film_length_m"]) - LEAD_M
+    near = np.abs(base.positions_m[:, 0] - x_start) < 0.02
+    clear_z = float((base.positions_m[near, 2] + base.radii_m[near]).max()) + 1e-3 if near.any() else z_surface
+    placed, motion, (t0, t1, t2), travel = tool_path(cfg, g, z_surface, clear_z)
     speed = cfg.speed_m_s * cfg.speedup
     for name, shape in placed:
         builder.add_body(name, shape, motion, friction=cfg.film_friction)
