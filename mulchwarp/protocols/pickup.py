@@ -174,6 +174,19 @@ def segment_capsule(p0, p1, radius_m: float):
     return m
 
 
+BED_FIELDS = {"bin_length_m", "bin_width_m", "soil_depth_m", "preview", "seed", "device", "particle_radius_m", "radius_spread",
+              "soil_density_kg_m3", "soil_youngs_modulus_Pa", "soil_friction", "soil_rolling_friction", "soil_restitution",
+              "soil_cohesion_J_m3", "soil_tool_stiffness"}  # fmt: skip
+
+
+def _bed_key(cfg: PickupConfig) -> str:
+    """The poured bin's cache key: its own inputs and the pouring code only (a new film, tool or burial pours no new bin)."""
+    from .. import soilbed
+    from ..soilbed import scene_key
+
+    return scene_key(cfg, {f.name for f in dataclasses.fields(cfg)} - BED_FIELDS, soilbed.__file__)
+
+
 def _prep_key(cfg: PickupConfig) -> str:
     from ..soilbed import scene_key
 
@@ -379,7 +392,7 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
     _check_room(cfg, g, *tool_path(cfg, g, g["soil_depth_m"])[:2], g["soil_depth_m"])  # before any kernel runs (the surface: about there)
     material, pair, _ = cfg.soil_parts()
     key = _prep_key(cfg)
-    bed_path = cache_dir() / f"pickup_base_{key}.npz"
+    bed_path = cache_dir() / f"pickup_base_{_bed_key(cfg)}.npz"
     if bed_path.exists():
         base = load_bed(bed_path)
     else:
