@@ -45,6 +45,7 @@ def test_preview_run_folder_and_mass_bookkeeping(depth_runs):
     assert summary["lifted_fraction"] + summary["left_in_soil_fraction"] == pytest.approx(1.0)
     assert summary["fragment_mass_sum_kg"] == pytest.approx(summary["film_mass_kg"], rel=1e-12)
     assert 0.0 <= summary["torn_off_left_fraction"] <= summary["left_in_soil_fraction"]
+    assert 0.0 <= summary["on_tool_fraction"] <= 1.0 and 0.0 <= summary["lifted_not_on_tool_fraction"] <= summary["lifted_fraction"]
     assert summary["mean_draft_N"] > 0  # the soil resists the tine
 
 
@@ -85,7 +86,7 @@ def test_a_tine_above_the_soil_touches_nothing(tmp_path):
     assert result.column("broken_bonds").max() == 0
     assert np.abs(result.column("tine_draft_N")).max() == 0.0 and np.abs(result.column("tine_vertical_N")).max() == 0.0
     assert result.column("tine_tip_contacts").max() == 0 and result.column("tine_shank_contacts").max() == 0
-    assert result.column("film_lifted_fraction").max() == 0.0
+    assert result.column("film_lifted_fraction").max() == 0.0 and result.column("film_on_tool_fraction").max() == 0.0
 
 
 def _posed(motion, placed, t):

@@ -93,6 +93,8 @@ class PickupConfig(SoilFields, FilmRunConfig):
                       group="film")  # fmt: skip
     cut_length_m: float = param(0.005, "--cut-length-mm", MM, "length of the slits [mm] (default 5, rounded to whole cells)", kind="positive",
                                 group="film")  # fmt: skip
+    hold_time_s: float = param(0.0, "--hold-ms", 1e-3, "after the lift the tool holds still this long, so film thrown into the air comes "
+                               "down (default 0; 150 ms lands a piece thrown 4 cm up)", kind="nonnegative", group="protocol")  # fmt: skip
     lift_height_m: float = param(0.01, "--lift-mm", MM, "film counts as lifted this far above the soil surface [mm] (default 10)",
                                  kind="positive", group="protocol")  # fmt: skip
     preview: bool = param(False, "--preview", None, "a tiny bin (80 x 24 x 12 mm, 20 x 12 mm film) that runs in about a minute", kind="bool",
@@ -190,7 +192,7 @@ def _bed_key(cfg: PickupConfig) -> str:
 def _prep_key(cfg: PickupConfig) -> str:
     from ..soilbed import scene_key
 
-    skip = {"working_depth_m", "speed_m_s", "tine_diameter_m", "rotor_radius_m", "rotor_speed_ratio", "tine_mesh_unit_m", "lift_height_m", "frames", "usd_every", "usd_soil_every", "usd_display_width_m",
+    skip = {"working_depth_m", "speed_m_s", "tine_diameter_m", "rotor_radius_m", "rotor_speed_ratio", "tine_mesh_unit_m", "lift_height_m", "hold_time_s", "frames", "usd_every", "usd_soil_every", "usd_display_width_m",
             "speedup", "dt_s", "damping", "pace_max"}  # fmt: skip
     return scene_key(cfg, skip, __file__)
 
@@ -350,6 +352,14 @@ def tool_path(cfg: PickupConfig, g: dict, z_surface: float, clear_z: float = -np
     return placed, Motion(pivot_m=tuple(center.tolist()), keyframes=tuple(keys)), (0.0, t1, t2), max(sweep, 1e-3)
 
 
+def on_tool_fraction(model, bond_intact: np.ndarray, node_contact_body: np.ndarray, tool_index: np.ndarray) -> float:
+    """Film mass fraction in the pieces that touch the tool (a node of the piece in contact with one of its bodies): what it holds."""
+    comp = intact_components(model, bond_intact)
+    touching = np.unique(comp[np.isin(node_contact_body, tool_index)])
+    mass = model.node_mass_np
+    return float(mass[np.isin(comp, touching)].sum() / mass.sum())
+
+
 def _check_room(cfg: PickupConfig, g: dict, placed: list, motion: Motion, z_surface: float) -> None:
     """InputError unless every part of the tool that reaches into the soil stays inside the bin over its path."""
     from scipy.spatial.transform import Rotation
@@ -463,6 +473,11 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
     def lifted_fraction(ctx) -> float:
         return float(film_mass[ctx.node_pos_m[:, 2] > lifted].sum() / film_mass.sum())
 
+    tool_index = np.array([model.bodies.names.index(n) for n in tool_names], dtype=np.int32)
+
+    def on_tool(ctx) -> float:
+        return on_tool_fraction(model, ctx.bond_intact, ctx.state.node_contact_body.numpy(), tool_index)
+
     def fragments(ctx) -> float:
         comp = intact_components(model, ctx.bond_intact)
         return float(np.count_nonzero(np.bincount(comp, minlength=1) >= 3))
@@ -488,13 +503,13 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
         clamp_velocity_m_s={},
         gauge_length_m=travel,  # "elongation" = time x speed / travel (1 at the end of the pass)
         dt_s=dt,
-        max_elongation=t2 * speed / travel,  # "elongation": time x speed / travel
+        max_elongation=(t2 + cfg.hold_time_s) * speed / travel,  # "elongation": time x speed / travel
         frame_count=cfg.frames,
         usd_every=cfg.usd_every,
         tail_elongation=0.0,
         tail_wave_transits=0.0,
         dense_until_elongation=0.0,
-        columns={"tine_draft_N": tine_force(0, -1.0), "tine_vertical_N": tine_force(2, 1.0), "film_lifted_fraction": lifted_fraction,
+        columns={"tine_draft_N": tine_force(0, -1.0), "tine_vertical_N": tine_force(2, 1.0), "film_lifted_fraction": lifted_fraction, "film_on_tool_fraction": on_tool,
                  "fragments": fragments, "tine_x_m": lambda ctx: float(ctx.state.body_pivot.numpy()[-1, 0]),
                  "tine_z_m": lambda ctx: float(ctx.state.body_pivot.numpy()[-1, 2])},  # fmt: skip
         load_body=tool_names[-1],
@@ -503,7 +518,7 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
         usd_soil_every=cfg.usd_soil_every,
     )
     setup = ProtocolSetup(cfg, film, model, solver, control, spec)
-    setup.scene = dict(info, tool_bodies=tool_names, surface_height_m=z_surface, film_height_m=z_film, travel_m=travel, enter_time_s=t0, pass_time_s=t1, lift_time_s=t2)
+    setup.scene = dict(info, tool_bodies=tool_names, hold_time_s=cfg.hold_time_s, surface_height_m=z_surface, film_height_m=z_film, travel_m=travel, enter_time_s=t0, pass_time_s=t1, lift_time_s=t2)
     return setup
 
 
@@ -531,8 +546,13 @@ def summarize(setup, result, resolved: dict, reference, out: Path) -> dict:
         lifted_by = np.bincount(comp, weights=mass * high, minlength=sizes.size)
         main = int(np.argmax(lifted_by)) if lifted_by.max() > 0 else int(np.argmax(sizes))
         torn_left = float(mass[(comp != main) & ~high].sum() / mass.sum())
+        thrown = None
+        if state is not None and model.bodies is not None:
+            tool = np.array([model.bodies.names.index(n) for n in scene.get("tool_bodies", [])], dtype=np.int32)
+            held = np.isin(comp, np.unique(comp[np.isin(state.node_contact_body.numpy(), tool)]))
+            thrown = float(mass[high & ~held].sum() / mass.sum())
     else:
-        torn_left = None
+        torn_left = thrown = None
         sizes = np.array([mass.sum()])
         pieces = np.array([])
         last = float(lifted[-1]) if lifted.size else 0.0
@@ -549,6 +569,9 @@ def summarize(setup, result, resolved: dict, reference, out: Path) -> dict:
         "lifted_fraction": float(mass[high].sum() / mass.sum()),
         "left_in_soil_fraction": float(mass[~high].sum() / mass.sum()),
         "torn_off_left_fraction": torn_left,  # film mass torn off the main piece and left on or in the soil
+        # the pieces touching the tool at the end (what it holds); lifted but not on the tool: thrown clear, maybe still in the air
+        "on_tool_fraction": float(result.column("film_on_tool_fraction")[-1]) if "film_on_tool_fraction" in result.columns and f.size else None,
+        "lifted_not_on_tool_fraction": thrown,
         "lift_height_m": cfg.lift_height_m,
         "fragments": int(pieces.size) if intact is not None else int(result.column("fragments")[-1]),
         "fragment_mass_fractions": sorted((pieces / mass.sum()).round(6).tolist(), reverse=True),
@@ -572,7 +595,7 @@ def summarize(setup, result, resolved: dict, reference, out: Path) -> dict:
         "film_area_m2": float(setup.film.facet_area_m2.sum()),
         "aged": {"holes": cfg.holes, "hole_diameter_m": cfg.hole_diameter_m, "cuts": cfg.cuts, "cut_length_m": cfg.cut_length_m,
                  "weibull_modulus": cfg.weibull_modulus,
-                 "area_removed_fraction": 1.0 - float(setup.film.facet_area_m2.sum()) / (cfg.geometry()["film_length_m"] * cfg.geometry()["film_width_m"])},
+                 "area_removed_fraction": max(0.0, 1.0 - float(setup.film.facet_area_m2.sum()) / (cfg.geometry()["film_length_m"] * cfg.geometry()["film_width_m"]))},
     }  # fmt: skip
     return summary
 
@@ -588,6 +611,8 @@ def write_pictures(setup, result, summary: dict, out: Path, reference=None) -> N
     a.set_ylabel("tine force [N]")
     a.legend(fontsize=8)
     b.plot(t * 1e3, result.column("film_lifted_fraction"), color="tab:green", label="film mass lifted")
+    if "film_on_tool_fraction" in result.columns:
+        b.plot(t * 1e3, result.column("film_on_tool_fraction"), color="tab:purple", ls="--", label="film on the tool")
     b.plot(t * 1e3, result.column("fragments") / max(1.0, result.column("fragments").max()), color="tab:red", alpha=0.6,
            label=f"fragments (/ {int(result.column('fragments').max())})")  # fmt: skip
     b.set_xlabel("time [ms]")
@@ -614,6 +639,9 @@ def format_summary(summary: dict) -> str:
         f"left on/in the soil {100 * summary['left_in_soil_fraction']:.1f}%"
         + (f" ({100 * summary['torn_off_left_fraction']:.1f}% torn off)" if summary.get("torn_off_left_fraction") is not None else "")
         + f"; {summary['fragments']} pieces, {summary['broken_bonds']} broken bonds",
+        (f"on the tool at the end {100 * summary['on_tool_fraction']:.1f}%" if summary.get("on_tool_fraction") is not None else "on the tool: ?")
+        + (f"; lifted but not on the tool (thrown, maybe still in the air) {100 * summary['lifted_not_on_tool_fraction']:.1f}%"
+           if summary.get("lifted_not_on_tool_fraction") is not None else ""),
         f"draft peak {summary['peak_draft_N']:.3g} N, mean {summary['mean_draft_N']:.3g} N; soil moved: {summary['soil_particles_moved']} of "
         f"{summary['soil_particles']} particles",
         f"largest penetration: film into the tool {summary['max_penetration_m'] * 1e6:.2g} um, soil into the tool and walls "
