@@ -67,6 +67,24 @@ def test_the_tine_starts_clear_of_the_soil(depth_runs, depth):
     assert cols and np.all(first[cols] == 0.0)  # a tool that starts among the grains kicks them off at t = 0
 
 
+def test_a_deep_tine_is_placed_clear_of_every_grain():
+    # at 8.5 mm of the preview's 12 mm (the deepest allowed) an 8 mm drop would start the tine among the surface grains
+    from scipy.spatial import cKDTree
+
+    setup = pickup.build(pickup.PickupConfig(preview=True, working_depth_m=0.0085), log=lambda *a: None)
+    model = setup.model
+    verts = np.concatenate([np.asarray(b.shape.mesh.vertices) for b in model.bodies.bodies if b.name.startswith("tine")])
+    x = setup.spec.initial_state.soil_pos.numpy()
+    r = model.soil.radius_np
+    gap = cKDTree(verts).query(x)[0] - r  # to the nearest vertex of the tine's fine mesh (~1 mm apart)
+    assert gap.min() > 0.0
+    # and by the rule: its lowest point starts 1 mm above the highest grain top under where it goes down (to 0.3 mm: the
+    # rule reads the poured bin, the run starts from it settled under the film and the burial)
+    low = verts[np.argmin(verts[:, 2])]
+    near = np.abs(x[:, 0] - (low[0] - 0.006)) < pickup.START_WINDOW_M
+    assert low[2] >= (x[near, 2] + r[near]).max() + 0.7e-3
+
+
 def test_a_deeper_tine_pulls_harder_moves_more_soil_and_lifts_no_less(depth_runs):
     s = [depth_runs[d][1] for d in DEPTHS_MM]
     draft = [x["mean_draft_N"] for x in s]

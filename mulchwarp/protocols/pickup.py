@@ -53,6 +53,7 @@ TIP_FORWARD_M, TIP_DROP_M = 12e-3, 5e-3
 RISE_M = 0.03
 DROP_M = 8e-3  # the tine is lowered this far into its working depth before it moves forward
 LEAD_M = 10e-3  # the tine starts this far before the film and ends this far past it
+START_WINDOW_M = 0.012  # the grains 18 mm behind to 6 mm ahead of the tine's point decide its start height
 ROTOR_TEETH, ROTOR_TOOTH_M, ROTOR_START_RAD = 3, 0.015, np.radians(60.0)  # the rotary picker's teeth: count, length, first one's angle
 PREVIEW = dict(bin_length_m=0.08, bin_width_m=0.024, soil_depth_m=0.012, film_length_m=0.02, film_width_m=0.012, edge_band_m=0.003,
                edge_cover_m=0.004)  # fmt: skip
@@ -414,9 +415,9 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
     film, builder, z_film = _scene(cfg, base, cfg.mass_scale)
     z_surface = float(base.stats["surface_height_m"])
     # the tool starts clear of every grain (a tool that starts in the soil kicks grains off at t = 0): its lowest point 1 mm
-    # above the highest grain within 20 mm of its start (the burial's cover stays in the bands beside the tine's track)
+    # above the highest grain under where it goes down (START_WINDOW_M around it; the burial's cover begins past it)
     x_start = 0.5 * (g["bin_length_m"] - g["film_length_m"]) - LEAD_M
-    near = np.abs(base.positions_m[:, 0] - x_start) < 0.02
+    near = np.abs(base.positions_m[:, 0] - (x_start - 0.006)) < START_WINDOW_M
     clear_z = float((base.positions_m[near, 2] + base.radii_m[near]).max()) + 1e-3 if near.any() else z_surface
     placed, motion, (t0, t1, t2), travel = tool_path(cfg, g, z_surface, clear_z)
     speed = cfg.speed_m_s * cfg.speedup
