@@ -81,6 +81,23 @@ class Motion:
             out.append((t0, t1, (np.asarray(p1) - np.asarray(p0)) / dt, rel.as_rotvec() / dt))
         return tuple(out)
 
+    def pose_at(self, t_s: float) -> tuple:
+        """(pivot [m], rotation matrix from the t = 0 orientation) at time ``t_s`` (host side, as the step moves the body):
+        keyframed, along :meth:`segments` (held after the last key); else at the constant velocities."""
+        from scipy.spatial.transform import Rotation
+
+        t = float(t_s)
+        if not self.keyframes:
+            return np.asarray(self.pivot_m) + np.asarray(self.velocity_m_s) * t, Rotation.from_rotvec(np.asarray(self.angular_velocity_rad_s) * t).as_matrix()
+        keys = self.keyframes
+        for (ta, pa, ra), (tb, pb, rb) in zip(keys[:-1], keys[1:]):
+            if t <= tb:
+                f = min(max((t - ta) / (tb - ta), 0.0), 1.0)
+                rel = Rotation.from_rotvec(rb) * Rotation.from_rotvec(ra).inv()
+                rot = Rotation.from_rotvec(rel.as_rotvec() * f) * Rotation.from_rotvec(ra)
+                return np.asarray(pa) + f * (np.asarray(pb) - np.asarray(pa)), rot.as_matrix()
+        return np.asarray(keys[-1][1]), Rotation.from_rotvec(keys[-1][2]).as_matrix()
+
 
 STATIC = Motion()
 

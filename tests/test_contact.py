@@ -263,6 +263,13 @@ def test_keyframed_body_reaches_its_poses_and_holds():
         solver.advance(state, control, dt, per_key)
         np.testing.assert_allclose(state.body_pivot.numpy()[0], p, atol=1e-12)
         np.testing.assert_allclose(state.body_rotation.numpy()[0], Rotation.from_rotvec(r).as_matrix(), atol=1e-9)
+    # Motion.pose_at (the host's pose, for path checks) matches the stepped body mid-segment
+    motion = Motion(pivot_m=p0, keyframes=keys)
+    state2 = model.state()
+    solver.advance(state2, model.control(), dt, per_key + per_key // 2)
+    pivot, rot = motion.pose_at(state2.time_s)
+    np.testing.assert_allclose(state2.body_pivot.numpy()[0], pivot, atol=1e-12)
+    np.testing.assert_allclose(state2.body_rotation.numpy()[0], rot, atol=1e-9)
     turn = Rotation.from_rotvec(keys[2][2]) * Rotation.from_rotvec(keys[1][2]).inv()  # the last segment, in the world frame
     np.testing.assert_allclose(control.body_omega.numpy()[0], turn.as_rotvec() / 2e-3, atol=1e-9)
     solver.advance(state, control, dt, per_key)  # after the last key: still

@@ -108,19 +108,10 @@ def test_a_tine_above_the_soil_touches_nothing(tmp_path):
 
 
 def _posed(motion, placed, t):
-    """World vertices of the placed parts at time t (keyframed motion: straight pivot path, constant turn per segment)."""
-    from scipy.spatial.transform import Rotation
-
-    keys = motion.keyframes
-    for (ta, pa, ra), (tb, pb, rb) in zip(keys[:-1], keys[1:]):
-        if ta <= t <= tb:
-            f = (t - ta) / (tb - ta)
-            rel = Rotation.from_rotvec(rb) * Rotation.from_rotvec(ra).inv()
-            rot = Rotation.from_rotvec(rel.as_rotvec() * f) * Rotation.from_rotvec(ra)
-            p = np.asarray(pa) + f * (np.asarray(pb) - np.asarray(pa))
-            v = np.concatenate([np.asarray(s.mesh.vertices) for _, s in placed])
-            return p + rot.apply(v - np.asarray(motion.pivot_m))
-    raise AssertionError(t)
+    """World vertices of the placed parts at time t."""
+    pivot, rot = motion.pose_at(t)
+    v = np.concatenate([np.asarray(s.mesh.vertices) for _, s in placed])
+    return pivot + (v - np.asarray(motion.pivot_m)) @ rot.T
 
 
 @pytest.mark.parametrize("tine", ["spring", "rotary"])

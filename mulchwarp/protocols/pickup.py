@@ -353,26 +353,25 @@ def tool_path(cfg: PickupConfig, g: dict, z_surface: float, clear_z: float = -np
     return placed, Motion(pivot_m=tuple(center.tolist()), keyframes=tuple(keys)), (0.0, t1, t2), max(sweep, 1e-3)
 
 
-def on_tool_fraction(model, bond_intact: np.ndarray, node_contact_body: np.ndarray, tool_index: np.ndarray) -> float:
-    """Film mass fraction in the pieces that touch the tool (a node of the piece in contact with one of its bodies): what it holds."""
-    comp = intact_components(model, bond_intact)
-    touching = np.unique(comp[np.isin(node_contact_body, tool_index)])
-    mass = model.node_mass_np
-    return float(mass[np.isin(comp, touching)].sum() / mass.sum())
+def tool_indices(model, names) -> np.ndarray:
+    """Body indices of the tool's parts ``names``."""
+    return np.array([model.bodies.names.index(n) for n in names], dtype=np.int32)
+
+
+def held_by_tool(comp: np.ndarray, node_contact_body: np.ndarray, tool_index: np.ndarray) -> np.ndarray:
+    """Per node: on a piece (``comp``: intact-bond components) that touches the tool (a node of it in contact with one of its bodies)."""
+    return np.isin(comp, np.unique(comp[np.isin(node_contact_body, tool_index)]))
 
 
 def _check_room(cfg: PickupConfig, g: dict, placed: list, motion: Motion, z_surface: float) -> None:
     """InputError unless every part of the tool that reaches into the soil stays inside the bin over its path."""
-    from scipy.spatial.transform import Rotation
-
     pivot0 = np.asarray(motion.pivot_m)
     verts = np.concatenate([np.asarray(shape.mesh.vertices) for _, shape in placed])
     keys = motion.keyframes
-    for (ta, pa, ra), (tb, pb, rb) in zip(keys[:-1], keys[1:]):
-        rel = Rotation.from_rotvec(rb) * Rotation.from_rotvec(ra).inv()
-        for frac in np.linspace(0.0, 1.0, 5):
-            rot = Rotation.from_rotvec(rel.as_rotvec() * frac) * Rotation.from_rotvec(ra)
-            x = np.asarray(pa) + frac * (np.asarray(pb) - np.asarray(pa)) + rot.apply(verts - pivot0)
+    for (ta, _, _), (tb, _, _) in zip(keys[:-1], keys[1:]):
+        for t in np.linspace(ta, tb, 5):
+            pivot, rot = motion.pose_at(t)
+            x = pivot + (verts - pivot0) @ rot.T
             low = x[x[:, 2] < z_surface + 2.0 * cfg.r_max_m]
             if low.size and (low[:, 0].min() < 0.0 or low[:, 0].max() > g["bin_length_m"] or low[:, 1].min() < 0.0
                              or low[:, 1].max() > g["bin_width_m"]):  # fmt: skip
@@ -469,19 +468,24 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
     model.check_time_step(dt)
     film_mass = model.node_mass_np
     lifted = z_surface + cfg.lift_height_m
-    fixed_ids = np.arange(model.node_count)
 
     def lifted_fraction(ctx) -> float:
         return float(film_mass[ctx.node_pos_m[:, 2] > lifted].sum() / film_mass.sum())
 
-    tool_index = np.array([model.bodies.names.index(n) for n in tool_names], dtype=np.int32)
+    tool_index = tool_indices(model, tool_names)
+    pieces_of = {}  # the row's intact-bond components, found once for both columns that need them
+
+    def components(ctx) -> np.ndarray:
+        if pieces_of.get("step") != ctx.step:
+            pieces_of.update(step=ctx.step, comp=intact_components(model, ctx.bond_intact))
+        return pieces_of["comp"]
 
     def on_tool(ctx) -> float:
-        return on_tool_fraction(model, ctx.bond_intact, ctx.state.node_contact_body.numpy(), tool_index)
+        held = held_by_tool(components(ctx), ctx.state.node_contact_body.numpy(), tool_index)
+        return float(film_mass[held].sum() / film_mass.sum())
 
     def fragments(ctx) -> float:
-        comp = intact_components(model, ctx.bond_intact)
-        return float(np.count_nonzero(np.bincount(comp, minlength=1) >= 3))
+        return float(np.count_nonzero(np.bincount(components(ctx), minlength=1) >= 3))
 
     def tine_force(axis: int, sign: float):
         def f(ctx) -> float:
@@ -493,7 +497,6 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
 
         return f
 
-    del fixed_ids
     spec = ProtocolSpec(
         name="pickup",
         model=model,
@@ -549,8 +552,7 @@ def summarize(setup, result, resolved: dict, reference, out: Path) -> dict:
         torn_left = float(mass[(comp != main) & ~high].sum() / mass.sum())
         thrown = None
         if state is not None and model.bodies is not None:
-            tool = np.array([model.bodies.names.index(n) for n in scene.get("tool_bodies", [])], dtype=np.int32)
-            held = np.isin(comp, np.unique(comp[np.isin(state.node_contact_body.numpy(), tool)]))
+            held = held_by_tool(comp, state.node_contact_body.numpy(), tool_indices(model, scene.get("tool_bodies", [])))
             thrown = float(mass[high & ~held].sum() / mass.sum())
     else:
         torn_left = thrown = None
