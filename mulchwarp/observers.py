@@ -114,13 +114,9 @@ class UsdObserver:
         if self.keeper.kept:
             f = self.keeper.frames[-1]
             offsets = {n: np.asarray(self.spec.clamp_velocity_m_s[n], float) * f.time_s for n in self.spec.model.clamp_names}
-            poses = None
-            st = ctx.state
-            if self.spec.model.bodies is not None:
-                poses = (st.body_pivot.numpy(), st.body_rotation.numpy())
-            soil = st.soil_pos.numpy() if self.spec.model.soil is not None else None
+            # the keeper's copies of this frame (soil positions, body poses): one host copy serves the pictures and the USD
             self.writer.write_frame(f.time_s, ctx.node_pos_m, f.bond_intact, f.bond_strain, offsets, time_code=ctx.time_code,
-                                    body_poses=poses, soil_pos_m=soil)  # fmt: skip
+                                    body_matrix=f.body_matrix, soil_pos_m=f.soil_pos_m)  # fmt: skip
 
     def close(self) -> None:
         self.writer.close()

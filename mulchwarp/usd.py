@@ -186,7 +186,6 @@ class UsdRunWriter:
                     bm.CreateFaceVertexCountsAttr(Vt.IntArray([4]))
                     bm.CreateFaceVertexIndicesAttr(Vt.IntArray([0, 1, 2, 3]))
                     bm.CreateDisplayColorAttr(Vt.Vec3fArray([Gf.Vec3f(0.45, 0.35, 0.25)]))
-            self._body_pivot0 = model.bodies.pivot0_np
         # the soil: every soil_every-th particle as Points with their diameters as widths, positions time-sampled
         self._soil_points = None
         self._soil_pick = None
@@ -217,9 +216,10 @@ class UsdRunWriter:
         self.save()
 
     def write_frame(self, time_s: float, node_pos_m: np.ndarray, bond_intact: np.ndarray, bond_strain: np.ndarray, clamp_offset_m: dict,
-                    time_code: float | None = None, body_poses=None, soil_pos_m=None) -> int:  # fmt: skip
+                    time_code: float | None = None, body_matrix=None, soil_pos_m=None) -> int:  # fmt: skip
         """Author the frame at simulated time ``time_s``; returns its index.
 
+        ``body_matrix``: (B, 4, 4) world transforms of the bodies (:func:`mulchwarp.observers.body_matrices`).
         ``time_code``: the frame's time code (regular frames: whole numbers); default
         time_s x rate, rounded to 1e-6. Positions are stored as float32. Frames must
         come in increasing time.
@@ -250,10 +250,8 @@ class UsdRunWriter:
         self._bond_strain.Set(Vt.FloatArray.FromNumpy(np.ascontiguousarray(bond_strain, dtype=np.float32)), t)
         load = np.clip(np.asarray(bond_strain, dtype=np.float64) * self._load_per_strain, 0.0, 1.0)
         self._bond_color.Set(Vt.Vec3fArray.FromNumpy(load_colors(load)), t)
-        if body_poses is not None and self._body_xform:
-            from .observers import body_matrices
-
-            for op, m in zip(self._body_xform, body_matrices(*body_poses, self._body_pivot0)):
+        if body_matrix is not None and self._body_xform:
+            for op, m in zip(self._body_xform, body_matrix):
                 op.Set(self._Gf.Matrix4d(m.T.tolist()), t)  # USD matrices act on row vectors
         for name, op in self._clamp_translate.items():
             off = np.asarray(clamp_offset_m.get(name, (0.0, 0.0, 0.0)), dtype=np.float64)
