@@ -110,7 +110,8 @@ def test_trouser_tear_is_far_less_mesh_dependent_than_the_paper_law_and_smooth()
     """Reduced trouser (12 x 24 mm, slit 9 mm) at u = 1 and 0.5 mm, cohesive vs the paper's elastic-brittle bond:
     the cohesive bonds dissipate G_c D per unit tear length at both spacings, their mean tear force changes with u
     several times less than the paper's law's (whose force falls with u) and stays near the Rivlin-Thomas force of
-    G_c, and their saw-tooth is small and shrinks with u (tools/tear_mesh_study.py runs the 20 x 40 mm specimen)."""
+    G_c, extrapolated to u -> 0 it is that force within 10 %, and their saw-tooth is small and shrinks with u
+    (tools/tear_mesh_study.py runs the 20 x 40 mm specimen)."""
     sys.path.insert(0, str(ROOT / "tools"))
     from tear_mesh_study import COHESIVE, ELASTIC, SMALL_SPECIMEN, run_case
 
@@ -121,7 +122,45 @@ def test_trouser_tear_is_far_less_mesh_dependent_than_the_paper_law_and_smooth()
         assert r["torn_mm"] > 6.0
         assert r["dissipated_per_length_over_GcD"] == pytest.approx(1.0, abs=0.1)
         assert r["mean_tear_force_N"] == pytest.approx(r["predicted_tear_force_N"], rel=0.3)
+    # the error is first order in u (docs/tear.md): extrapolated to u -> 0, the force is the derivation's
+    extrapolated = 2.0 * runs[("cohesive", 0.5e-3)]["mean_tear_force_N"] - runs[("cohesive", 1e-3)]["mean_tear_force_N"]
+    assert extrapolated == pytest.approx(runs[("cohesive", 0.5e-3)]["predicted_tear_force_N"], rel=0.1)
     assert change["elastic"] < -0.2  # the paper's law: the tear force falls with u
     assert abs(change["cohesive"]) < abs(change["elastic"]) / 3.0
     fine, coarse = runs[("cohesive", 0.5e-3)], runs[("cohesive", 1e-3)]
     assert fine["sawtooth_rel_std"] < coarse["sawtooth_rel_std"] < runs[("elastic", 1e-3)]["sawtooth_rel_std"] / 3.0
+
+
+def test_energy_budget_accounts_for_all_work_done_on_the_bonds():
+    """Drive a small film along a load / unload / reload path past separation; the work the kernel's forces take,
+    summed step by step, equals bond_energy_J's dissipated + stored energy (and its stored part is the kernel's)."""
+    from mulchwarp.laws.cohesive import bond_energy_J
+
+    film = mw.rectangle_film(0.004, 0.004, 1e-3)
+    law = mw.CohesiveBond(43.3, strength_Pa=5e6, fracture_energy_J_m2=2e4, thickness_m=1e-5, spacing_m=1e-3, compression=True)
+    model = mw.ModelBuilder(film, mw.FilmMaterial(), law).finalize("cpu")
+    state = model.state()
+    rest = model.node_rest_pos.numpy()
+    field = np.random.default_rng(3).normal(0.0, 1.5e-3, rest.shape)  # a rough displacement field [m] at amplitude 1
+    amplitude = np.concatenate([np.linspace(0, 1, 1500), np.linspace(1, 0.2, 600), np.linspace(0.2, 2.5, 3000)])
+    force = wp.zeros(model.node_count, dtype=wp.vec3d, device="cpu")
+    energy = wp.zeros(1, dtype=wp.float64, device="cpu")
+    work, prev_f, prev_x = 0.0, np.zeros_like(rest), rest
+    for a in amplitude:
+        x = rest + a * field
+        state.node_pos.assign(x)
+        force.zero_()
+        law.launch(model, state, state, force, energy, 2, 0.0)
+        f = force.numpy()
+        work -= 0.5 * np.sum((f + prev_f) * (x - prev_x))  # the work done against the bond forces
+        prev_f, prev_x = f, x
+    dissipated, stored = bond_energy_J(model, state)
+    intact = state.bond_intact()
+    smax = state.bond_max_stretch.numpy()
+    s0 = model.bond_break_force_np / model.bond_params.numpy()[:, 1]
+    assert (~intact).sum() > 5 and (intact & (smax > s0)).sum() > 5  # some bonds broke, others are damaged but intact
+    assert dissipated.sum() + stored.sum() == pytest.approx(work, rel=2e-3)
+    energy.zero_()
+    force.zero_()
+    law.launch(model, state, state, force, energy, 0, 0.0)
+    assert stored.sum() == pytest.approx(float(energy.numpy()[0]), rel=1e-9)

@@ -2,6 +2,7 @@
 
     python tools/tear_mesh_study.py                 # reduced trouser 20 x 40 mm, slit 15 mm, u = 1 and 0.5 mm
     python tools/tear_mesh_study.py --out docs/img  # also writes tear_mesh_study.png
+    python tools/tear_mesh_study.py --length-mm 80 --laws cohesive   # a 65 mm tear: the steady state (~5 min)
 
 For each law and spacing it runs the reduced trouser tear (legs clamped over 6 mm,
 compression bonds, speed-up 50) and reports the mean tear force over the standard's
@@ -9,6 +10,13 @@ window (tear front 20-80 % of the unslit length), the saw-tooth amplitude (stand
 deviation of the force in that window, relative to the mean), the bonds broken per mm
 of tear, the energy the broken bonds dissipated per unit tear length against G_c D,
 and the cohesive prediction (mulchwarp.laws.cohesive.trouser_tear_force_N).
+
+For the cohesive law it also closes the energy budget of the whole run
+(mulchwarp.laws.cohesive.bond_energy_J): the work of the grips, against what the broken
+bonds dissipated, what intact but damaged bonds dissipated, what the bonds still store,
+and the rest, which the dynamics took (snaps, damping); each per unit tear length over
+G_c D. With two spacings u and u/2 it prints the extrapolation to u -> 0 of the mean
+tear force, 2 F(u/2) - F(u), which is exact when the error is first order in u.
 """
 
 from __future__ import annotations
@@ -19,7 +27,7 @@ import tempfile
 
 import numpy as np
 
-from mulchwarp.laws.cohesive import trouser_tear_force_N
+from mulchwarp.laws.cohesive import bond_energy_J, trouser_tear_force_N
 from mulchwarp.protocol import run_protocol
 from mulchwarp.protocols import tear
 
@@ -27,6 +35,7 @@ SPECIMEN = dict(width_m=0.02, length_m=0.04, slit_length_m=0.015, clamp_length_m
 SMALL_SPECIMEN = dict(width_m=0.012, length_m=0.024, slit_length_m=0.009, clamp_length_m=0.004)
 COHESIVE = dict(bond_law="cohesive", cohesive_strength_Pa=5e6, fracture_energy_J_m2=2e4)
 ELASTIC = dict(bond_law="elastic", bond_strength_Pa=5e6)
+LAWS = {"elastic": ELASTIC, "cohesive": COHESIVE}
 
 
 def run_case(spacing_m: float, law: dict, frames: int = 400, speedup: float = 50.0, specimen: dict | None = None) -> dict:
@@ -60,21 +69,60 @@ def run_case(spacing_m: float, law: dict, frames: int = 400, speedup: float = 50
         out["dissipated_per_length_over_GcD"] = float(e_bond[cut].sum() / max(torn[-1], 1e-12) / (law_obj.fracture_energy_J_m2 * cfg.thickness_m))
         leg = 4.0 / 3.0 * law_obj.stiffness_N_m * 0.5 * cfg.width_m  # E D w of a leg (compression lattice)
         out["predicted_tear_force_N"] = trouser_tear_force_N(law_obj.fracture_energy_J_m2, cfg.thickness_m, leg)
+        out["energy_per_length_over_GcD"] = energy_budget(res, m, cut, cfg, law_obj)
     out["_force"] = (res.column("displacement_m").tolist(), f.tolist())
+    return out
+
+
+def energy_budget(res, model, cut, cfg, law) -> dict:
+    """Work of the grips and where it went, per unit tear length over G_c D (cohesive law)."""
+    dissipated, stored = bond_energy_J(model, res.final_state)
+    intact = res.final_state.bond_intact()
+    scale = max(float(res.column("torn_length_m")[-1]), 1e-12) * law.fracture_energy_J_m2 * cfg.thickness_m
+    work = float(np.trapezoid(res.column("force_N"), res.column("displacement_m")))  # grip force x grip separation
+    parts = {
+        "grip_work": work,
+        "broken_bonds": float(dissipated[cut].sum()),
+        "damaged_intact_bonds": float(dissipated[intact].sum()),
+        "stored_in_bonds": float(stored.sum()),
+    }
+    parts["dynamics"] = parts["grip_work"] - parts["broken_bonds"] - parts["damaged_intact_bonds"] - parts["stored_in_bonds"]
+    return {k: v / scale for k, v in parts.items()}
+
+
+def extrapolated_force_N(rows: list[dict]) -> dict:
+    """2 F(u/2) - F(u) for each law run at a spacing and its half (first-order error in u)."""
+    out = {}
+    for r in rows:
+        half = next((q for q in rows if q["law"] == r["law"] and abs(q["spacing_mm"] - 0.5 * r["spacing_mm"]) < 1e-9), None)
+        if half and r["mean_tear_force_N"] and half["mean_tear_force_N"]:
+            out[f"{r['law']} {r['spacing_mm']:g}/{half['spacing_mm']:g} mm"] = 2.0 * half["mean_tear_force_N"] - r["mean_tear_force_N"]
     return out
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--spacings-mm", type=float, nargs="+", default=[1.0, 0.5])
+    ap.add_argument("--laws", nargs="+", choices=sorted(LAWS), default=["elastic", "cohesive"])
+    ap.add_argument("--length-mm", type=float, default=SPECIMEN["length_m"] * 1e3,
+                    help="specimen length [mm] (default 40; 80 gives a 65 mm tear that reaches its steady state)")
+    ap.add_argument("--strength-mpa", type=float, default=5.0, help="sigma of both laws [MPa] (default 5)")
+    ap.add_argument("--fracture-energy-j-m2", type=float, default=2e4, help="cohesive G_c [J/m^2] (default 2e4)")
     ap.add_argument("--out", help="folder for tear_mesh_study.png and .json")
     args = ap.parse_args(argv)
+    length_m = args.length_mm * 1e-3
+    # a long specimen tears further than the default 400 % grip separation allows: let the grips run to the end
+    specimen = {"length_m": length_m, "max_elongation": max(4.0, 3.5 * (length_m - SPECIMEN["slit_length_m"]) / SPECIMEN["slit_length_m"])}
+    laws = {"elastic": {**ELASTIC, "bond_strength_Pa": args.strength_mpa * 1e6},
+            "cohesive": {**COHESIVE, "cohesive_strength_Pa": args.strength_mpa * 1e6, "fracture_energy_J_m2": args.fracture_energy_j_m2}}
     rows = []
-    for law in (ELASTIC, COHESIVE):
+    for name in args.laws:
         for u in args.spacings_mm:
-            r = run_case(u * 1e-3, law)
+            r = run_case(u * 1e-3, laws[name], specimen=specimen)
             rows.append(r)
             print(json.dumps({k: v for k, v in r.items() if not k.startswith("_")}), flush=True)
+    for key, value in extrapolated_force_N(rows).items():
+        print(f"mean tear force extrapolated to u -> 0 ({key}): {value:.4g} N", flush=True)
     if args.out:
         from pathlib import Path
 
@@ -83,8 +131,8 @@ def main(argv=None) -> int:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=False, layout="constrained")
-        for ax, name in zip(axes, ("elastic", "cohesive")):
+        fig, axes = plt.subplots(1, len(args.laws), figsize=(5.5 * len(args.laws), 4), sharey=False, layout="constrained", squeeze=False)
+        for ax, name in zip(axes[0], args.laws):
             for r in (r for r in rows if r["law"] == name):
                 d, f = r["_force"]
                 ax.plot(np.asarray(d) * 1e3, f, lw=0.9, label=f"u = {r['spacing_mm']:g} mm, mean {r['mean_tear_force_N']:.3g} N")
@@ -98,7 +146,8 @@ def main(argv=None) -> int:
             ax.legend(fontsize=8)
         Path(args.out).mkdir(parents=True, exist_ok=True)
         fig.savefig(Path(args.out) / "tear_mesh_study.png", dpi=120)
-        (Path(args.out) / "tear_mesh_study.json").write_text(json.dumps([{k: v for k, v in r.items() if not k.startswith("_")} for r in rows], indent=2))
+        rows_out = [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows]
+        (Path(args.out) / "tear_mesh_study.json").write_text(json.dumps({"runs": rows_out, "extrapolated_N": extrapolated_force_N(rows)}, indent=2))
     return 0
 
 

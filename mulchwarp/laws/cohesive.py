@@ -124,6 +124,38 @@ class CohesiveBond(BondLaw):
         return {**super().parameters(), "peak_force_N": self.break_force_N, "separation_stretch_m": self.separation_stretch_m}
 
 
+def bond_energy_J(model, state) -> tuple[np.ndarray, np.ndarray]:
+    """Per-bond energy budget of a cohesive film: (dissipated [J], stored [J]), from the State alone.
+
+    A broken bond has dissipated its whole share 0.5 F_0 s_f and stores nothing. An intact
+    bond damaged to s_max > s_0 has dissipated the work done along the envelope up to s_max
+    minus what its secant would give back, W_env(s_max) - 0.5 F_env(s_max) s_max, and stores
+    0.5 (F_env(s_max)/s_max) s^2 at its current stretch s (0.5 k s^2 when undamaged, and in
+    compression when the law carries it). External work minus the sum of both is what the
+    dynamics took: Cundall damping and the kinetic energy of snaps (docs/tear.md).
+    """
+    law = model.bond_law
+    l0, k, f0 = (model.bond_params.numpy()[:, i] for i in range(3))
+    s_f = model.law_arrays["bond_separation_stretch"].numpy()
+    s_0 = f0 / k
+    s_max = np.minimum(state.bond_max_stretch.numpy(), s_f)
+    intact = state.bond_intact()
+    pos = state.node_pos.numpy()
+    ij = model.bond_nodes.numpy()
+    s = np.linalg.norm(pos[ij[:, 1]] - pos[ij[:, 0]], axis=1) - l0
+    soft = s_max > s_0
+    over = np.where(soft, s_max - s_0, 0.0)
+    envelope_work = 0.5 * k * np.minimum(s_max, s_0) ** 2 + f0 * (over - 0.5 * over**2 / (s_f - s_0))
+    f_env = np.where(soft, f0 * (s_f - s_max) / (s_f - s_0), k * s_max)
+    damage_J = np.where(soft, envelope_work - 0.5 * f_env * s_max, 0.0)
+    secant = np.where(soft, f_env / np.where(soft, s_max, 1.0), k)
+    tension_J = np.where(s > 0.0, 0.5 * secant * s**2, 0.0)
+    compression_J = np.where(s < 0.0, 0.5 * k * s**2, 0.0) if law.compression else 0.0
+    dissipated = np.where(intact, damage_J, 0.5 * f0 * s_f)
+    stored = np.where(intact, tension_J + compression_J, 0.0)
+    return dissipated, stored
+
+
 def trouser_tear_force_N(fracture_energy_J_m2: float, thickness_m: float, leg_stiffness_N: float) -> float:
     """Steady trouser-tear force [N] from G_c (Rivlin and Thomas 1953, extensible legs).
 
