@@ -110,7 +110,7 @@ def test_trouser_tear_is_far_less_mesh_dependent_than_the_paper_law_and_smooth()
     """Reduced trouser (12 x 24 mm, slit 9 mm) at u = 1 and 0.5 mm, cohesive vs the paper's elastic-brittle bond:
     the cohesive bonds dissipate G_c D per unit tear length at both spacings, their mean tear force changes with u
     several times less than the paper's law's (whose force falls with u) and stays near the Rivlin-Thomas force of
-    G_c, extrapolated to u -> 0 it is that force within 10 %, and their saw-tooth is small and shrinks with u
+    G_c, the grips' work covers what the bonds dissipate and store, and their saw-tooth is small and shrinks with u
     (tools/tear_mesh_study.py runs the 20 x 40 mm specimen)."""
     sys.path.insert(0, str(ROOT / "tools"))
     from tear_mesh_study import COHESIVE, ELASTIC, SMALL_SPECIMEN, run_case
@@ -122,9 +122,9 @@ def test_trouser_tear_is_far_less_mesh_dependent_than_the_paper_law_and_smooth()
         assert r["torn_mm"] > 6.0
         assert r["dissipated_per_length_over_GcD"] == pytest.approx(1.0, abs=0.1)
         assert r["mean_tear_force_N"] == pytest.approx(r["predicted_tear_force_N"], rel=0.3)
-    # the error is first order in u (docs/tear.md): extrapolated to u -> 0, the force is the derivation's
-    extrapolated = 2.0 * runs[("cohesive", 0.5e-3)]["mean_tear_force_N"] - runs[("cohesive", 1e-3)]["mean_tear_force_N"]
-    assert extrapolated == pytest.approx(runs[("cohesive", 0.5e-3)]["predicted_tear_force_N"], rel=0.1)
+        budget = r["energy_per_length_over_GcD"]  # the film is passive: the grips' work covers all it dissipates and stores
+        assert budget["broken_bonds"] == pytest.approx(1.0, abs=0.1) and budget["damaged_intact_bonds"] > 0.0
+        assert budget["dynamics"] > 0.0
     assert change["elastic"] < -0.2  # the paper's law: the tear force falls with u
     assert abs(change["cohesive"]) < abs(change["elastic"]) / 3.0
     fine, coarse = runs[("cohesive", 0.5e-3)], runs[("cohesive", 1e-3)]

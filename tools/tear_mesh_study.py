@@ -15,8 +15,8 @@ For the cohesive law it also closes the energy budget of the whole run
 (mulchwarp.laws.cohesive.bond_energy_J): the work of the grips, against what the broken
 bonds dissipated, what intact but damaged bonds dissipated, what the bonds still store,
 and the rest, which the dynamics took (snaps, damping); each per unit tear length over
-G_c D. With two spacings u and u/2 it prints the extrapolation to u -> 0 of the mean
-tear force, 2 F(u/2) - F(u), which is exact when the error is first order in u.
+G_c D. With several spacings it prints how the mean tear force changes from each
+spacing to the next finer one (docs/tear.md: 1 -> 0.5 -> 0.25 mm).
 """
 
 from __future__ import annotations
@@ -90,13 +90,13 @@ def energy_budget(res, model, cut, cfg, law) -> dict:
     return {k: v / scale for k, v in parts.items()}
 
 
-def extrapolated_force_N(rows: list[dict]) -> dict:
-    """2 F(u/2) - F(u) for each law run at a spacing and its half (first-order error in u)."""
+def spacing_changes(rows: list[dict]) -> dict:
+    """Mean tear force at each spacing relative to the next coarser one, per law."""
     out = {}
-    for r in rows:
-        half = next((q for q in rows if q["law"] == r["law"] and abs(q["spacing_mm"] - 0.5 * r["spacing_mm"]) < 1e-9), None)
-        if half and r["mean_tear_force_N"] and half["mean_tear_force_N"]:
-            out[f"{r['law']} {r['spacing_mm']:g}/{half['spacing_mm']:g} mm"] = 2.0 * half["mean_tear_force_N"] - r["mean_tear_force_N"]
+    for name in dict.fromkeys(r["law"] for r in rows):
+        runs = sorted((r for r in rows if r["law"] == name and r["mean_tear_force_N"]), key=lambda r: -r["spacing_mm"])
+        for coarse, fine in zip(runs, runs[1:]):
+            out[f"{name} {coarse['spacing_mm']:g} -> {fine['spacing_mm']:g} mm"] = fine["mean_tear_force_N"] / coarse["mean_tear_force_N"] - 1.0
     return out
 
 
@@ -121,8 +121,8 @@ def main(argv=None) -> int:
             r = run_case(u * 1e-3, laws[name], specimen=specimen)
             rows.append(r)
             print(json.dumps({k: v for k, v in r.items() if not k.startswith("_")}), flush=True)
-    for key, value in extrapolated_force_N(rows).items():
-        print(f"mean tear force extrapolated to u -> 0 ({key}): {value:.4g} N", flush=True)
+    for key, value in spacing_changes(rows).items():
+        print(f"mean tear force, {key}: {100 * value:+.1f} %", flush=True)
     if args.out:
         from pathlib import Path
 
@@ -147,7 +147,7 @@ def main(argv=None) -> int:
         Path(args.out).mkdir(parents=True, exist_ok=True)
         fig.savefig(Path(args.out) / "tear_mesh_study.png", dpi=120)
         rows_out = [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows]
-        (Path(args.out) / "tear_mesh_study.json").write_text(json.dumps({"runs": rows_out, "extrapolated_N": extrapolated_force_N(rows)}, indent=2))
+        (Path(args.out) / "tear_mesh_study.json").write_text(json.dumps({"runs": rows_out, "change_with_spacing": spacing_changes(rows)}, indent=2))
     return 0
 
 
