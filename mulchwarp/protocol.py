@@ -539,6 +539,8 @@ def common_summary(result: ProtocolResult, model: Model, peak_force_N: float, re
     for w in qs["warnings"] if warn else ():
         log.warning("%s", w)
     diag = model.bond_law.diagnostics(model, resolved.get("dt_s", 0.0))
+    for w in diag.get("warnings", ()) if warn else ():
+        log.warning("%s", w)
     if warn and diag.get("dashpot_saturation", 0.0) > 0.1:
         log.warning("the dashpot is too stiff for the step (c dt w = %.3g): its force saturates below c ds/dt; "
                     "raise --mass-scale to resolve it", diag["dashpot_saturation"])  # fmt: skip

@@ -96,12 +96,14 @@ def test_snap_back_is_refused_with_the_smallest_fracture_energy():
         mw.ModelBuilder(film, mw.FilmMaterial(), law).finalize("cpu")
 
 
-def test_tensile_elongation_at_break_is_mesh_objective(tmp_path):
-    """With the cohesive law, halving u changes the elongation at separation by < 5 % (paper's law: -11 % here)."""
+@pytest.mark.parametrize(("strength_Pa", "fracture_energy_J_m2", "strip_m"), [(5e6, 2e4, (0.006, 0.018)), (8.9e6, 7.85e4, (0.01, 0.03))])
+def test_tensile_elongation_at_break_is_mesh_objective(tmp_path, strength_Pa, fracture_energy_J_m2, strip_m):
+    """With the cohesive law, halving u changes the elongation at separation by < 5 % (paper's law: -11 % on the
+    6 x 18 mm strip), for the study's film and for the resolved one (whose 9.7 mm separation stretch needs a longer strip)."""
     out = {}
     for u in (1e-3, 0.5e-3):
-        cfg = tensile.TensileConfig(width_m=0.006, length_m=0.018, spacing_m=u, speedup=200.0, frames=400, bond_law="cohesive",
-                                    cohesive_strength_Pa=5e6, fracture_energy_J_m2=2e4)  # fmt: skip
+        cfg = tensile.TensileConfig(width_m=strip_m[0], length_m=strip_m[1], spacing_m=u, speedup=200.0, frames=400, bond_law="cohesive",
+                                    cohesive_strength_Pa=strength_Pa, fracture_energy_J_m2=fracture_energy_J_m2)  # fmt: skip
         out[u] = tensile.run(cfg, out_dir=tmp_path / str(u), write_usd=False, progress=False)["elongation_at_separation"]
     assert abs(out[0.5e-3] / out[1e-3] - 1.0) < 0.05
 
@@ -129,6 +131,21 @@ def test_trouser_tear_is_far_less_mesh_dependent_than_the_paper_law_and_smooth()
     assert abs(change["cohesive"]) < abs(change["elastic"]) / 3.0
     fine, coarse = runs[("cohesive", 0.5e-3)], runs[("cohesive", 1e-3)]
     assert fine["sawtooth_rel_std"] < coarse["sawtooth_rel_std"] < runs[("elastic", 1e-3)]["sawtooth_rel_std"] / 3.0
+
+
+def test_a_resolved_cohesive_tear_meets_the_rivlin_thomas_force_at_both_spacings():
+    """The film the u = 1 mm lattice resolves (sigma 8.9 MPa, G_c 7.85e4 J/m^2: separation stretch 9.7 u, peak strain
+    sigma/E 1.3) on a 20 x 20 mm trouser (slit 8 mm, legs 10 mm, clamped over 3 mm): the mean tear force is within 10 %
+    of the force the derivation predicts from G_c and D at u = 1 and 0.5 mm, and changes by < 5 % between them
+    (docs/tear.md, "A resolved tear", runs the 40 x 40 mm specimen and 0.25 mm)."""
+    sys.path.insert(0, str(ROOT / "tools"))
+    from tear_mesh_study import RESOLVED, RESOLVED_SMALL_SPECIMEN, run_case
+
+    runs = {u: run_case(u, RESOLVED, specimen=RESOLVED_SMALL_SPECIMEN, frames=300) for u in (1e-3, 0.5e-3)}
+    for r in runs.values():
+        assert r["torn_mm"] == pytest.approx(12.0)  # torn through, along the slit line
+        assert r["mean_tear_force_N"] == pytest.approx(r["predicted_tear_force_N"], rel=0.1)
+    assert runs[0.5e-3]["mean_tear_force_N"] == pytest.approx(runs[1e-3]["mean_tear_force_N"], rel=0.05)
 
 
 def test_energy_budget_accounts_for_all_work_done_on_the_bonds():
@@ -164,3 +181,17 @@ def test_energy_budget_accounts_for_all_work_done_on_the_bonds():
     force.zero_()
     law.launch(model, state, state, force, energy, 0, 0.0)
     assert stored.sum() == pytest.approx(float(energy.numpy()[0]), rel=1e-9)
+
+
+def test_the_law_reports_and_warns_how_well_the_lattice_resolves_the_tear():
+    """The summary's resolution numbers: s_f / u = 8 G_c / (3 (1 + sqrt 2) sigma u) and the peak strain F_0 / (k u),
+    with a warning below 8 cells or a peak strain of 1.3 (the measured thresholds, docs/tear.md)."""
+    film = mw.rectangle_film(0.004, 0.004, 1e-3)
+    cases = {(5e6, 2e4): 2, (16e6, 6e4): 1, (8.9e6, 7.85e4): 0}  # film -> warnings expected
+    for (sigma, gc), n_warn in cases.items():
+        law = mw.CohesiveBond(43.3, strength_Pa=sigma, fracture_energy_J_m2=gc, thickness_m=1e-5, spacing_m=1e-3)
+        model = mw.ModelBuilder(film, mw.FilmMaterial(), law).finalize("cpu")
+        d = law.diagnostics(model, 0.0)
+        assert d["separation_stretch_over_spacing"] == pytest.approx(8 * gc / (3 * (1 + math.sqrt(2)) * sigma * 1e-3), rel=1e-12)
+        assert d["peak_strain"] == pytest.approx(0.75 * sigma * 1e-5 / 43.3, rel=1e-12)
+        assert len(d.get("warnings", [])) == n_warn

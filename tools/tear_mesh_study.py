@@ -3,6 +3,7 @@
     python tools/tear_mesh_study.py                 # reduced trouser 20 x 40 mm, slit 15 mm, u = 1 and 0.5 mm
     python tools/tear_mesh_study.py --out docs/img  # also writes tear_mesh_study.png
     python tools/tear_mesh_study.py --length-mm 80 --laws cohesive   # a 65 mm tear: the steady state (~5 min)
+    python tools/tear_mesh_study.py --resolved      # a film the 1 mm lattice resolves, 40 x 40 mm (~2.5 min)
 
 For each law and spacing it runs the reduced trouser tear (legs clamped over 6 mm,
 compression bonds, speed-up 50) and reports the mean tear force over the standard's
@@ -36,6 +37,11 @@ SMALL_SPECIMEN = dict(width_m=0.012, length_m=0.024, slit_length_m=0.009, clamp_
 COHESIVE = dict(bond_law="cohesive", cohesive_strength_Pa=5e6, fracture_energy_J_m2=2e4)
 ELASTIC = dict(bond_law="elastic", bond_strength_Pa=5e6)
 LAWS = {"elastic": ELASTIC, "cohesive": COHESIVE}
+# A film the u = 1 mm lattice resolves (docs/tear.md, "A resolved tear"): separation stretch s_f = 9.8 mm = 9.8 u,
+# peak strain F_0 / (k u) = 1.5, so the crack's neighbours barely soften; legs 20 mm wide (strain 0.27).
+RESOLVED = dict(bond_law="cohesive", cohesive_strength_Pa=8.9e6, fracture_energy_J_m2=7.85e4)
+RESOLVED_SPECIMEN = dict(width_m=0.04, length_m=0.04, slit_length_m=0.015, clamp_length_m=0.006, max_elongation=8.0)
+RESOLVED_SMALL_SPECIMEN = dict(width_m=0.02, length_m=0.02, slit_length_m=0.008, clamp_length_m=0.003, max_elongation=10.0)
 
 
 def run_case(spacing_m: float, law: dict, frames: int = 400, speedup: float = 50.0, specimen: dict | None = None) -> dict:
@@ -106,15 +112,22 @@ def main(argv=None) -> int:
     ap.add_argument("--laws", nargs="+", choices=sorted(LAWS), default=["elastic", "cohesive"])
     ap.add_argument("--length-mm", type=float, default=SPECIMEN["length_m"] * 1e3,
                     help="specimen length [mm] (default 40; 80 gives a 65 mm tear that reaches its steady state)")
+    ap.add_argument("--width-mm", type=float, default=SPECIMEN["width_m"] * 1e3, help="specimen width [mm] (default 20: two 10 mm legs)")
+    ap.add_argument("--max-elongation", type=float, help="grip separation / slit length at which to stop (default: enough to tear through)")
     ap.add_argument("--strength-mpa", type=float, default=5.0, help="sigma of both laws [MPa] (default 5)")
     ap.add_argument("--fracture-energy-j-m2", type=float, default=2e4, help="cohesive G_c [J/m^2] (default 2e4)")
+    ap.add_argument("--resolved", action="store_true",
+                    help="the resolved film (sigma 8.9 MPa, G_c 7.85e4 J/m^2) on a 40 x 40 mm trouser, cohesive law only")
     ap.add_argument("--out", help="folder for tear_mesh_study.png and .json")
     args = ap.parse_args(argv)
     length_m = args.length_mm * 1e-3
     # a long specimen tears further than the default 400 % grip separation allows: let the grips run to the end
-    specimen = {"length_m": length_m, "max_elongation": max(4.0, 3.5 * (length_m - SPECIMEN["slit_length_m"]) / SPECIMEN["slit_length_m"])}
+    through = max(4.0, 3.5 * (length_m - SPECIMEN["slit_length_m"]) / SPECIMEN["slit_length_m"])
+    specimen = {"length_m": length_m, "width_m": args.width_mm * 1e-3, "max_elongation": args.max_elongation or through}
     laws = {"elastic": {**ELASTIC, "bond_strength_Pa": args.strength_mpa * 1e6},
             "cohesive": {**COHESIVE, "cohesive_strength_Pa": args.strength_mpa * 1e6, "fracture_energy_J_m2": args.fracture_energy_j_m2}}
+    if args.resolved:
+        specimen, laws, args.laws = dict(RESOLVED_SPECIMEN), {"cohesive": RESOLVED}, ["cohesive"]
     rows = []
     for name in args.laws:
         for u in args.spacings_mm:

@@ -32,6 +32,8 @@ from ..fields import param
 from . import BondLaw, launch_common, register
 
 SQRT2 = math.sqrt(2.0)
+RESOLVED_CELLS = 8.0  # separation stretch / spacing at which the lattice resolves the crack opening (docs/tear.md)
+RESOLVED_PEAK_STRAIN = 1.3  # peak strain F_0 / (k u) = sigma / E above which the crack's neighbours barely soften (docs/tear.md)
 
 
 @register
@@ -108,6 +110,25 @@ class CohesiveBond(BondLaw):
 
     def initial_state(self, model) -> dict:
         return {"bond_max_stretch": wp.zeros(model.bond_count, dtype=wp.float64, device=model.device)}  # damage [m]
+
+    def diagnostics(self, model, dt_s: float) -> dict:
+        """How well the lattice resolves this film's tear (docs/tear.md, "A resolved tear"): the separation stretch
+        in cells s_f / u and the peak strain F_0 / (k u) = sigma / E; below about 8 cells or a peak strain of 1.3, tear
+        forces run above the force G_c predicts (measured: +27-42 % at 4.4 cells, +13-18 % at peak strain 0.87)."""
+        cells = self.separation_stretch_m / float(self.spacing_m)
+        peak_strain = self.break_force_N / (float(self.stiffness_N_m) * float(self.spacing_m))
+        out = {"separation_stretch_over_spacing": cells, "peak_strain": peak_strain}
+        notes = []
+        if cells < RESOLVED_CELLS:
+            notes.append(f"cohesive law: the separation stretch is only {cells:.3g} spacings (under {RESOLVED_CELLS:g}), so the "
+                         f"lattice does not resolve the crack opening and tear forces run high; use a spacing <= "
+                         f"{self.separation_stretch_m / RESOLVED_CELLS * 1e3:.3g} mm")  # fmt: skip
+        if peak_strain < RESOLVED_PEAK_STRAIN:
+            notes.append(f"cohesive law: the peak strain sigma/E is {peak_strain:.3g} (under {RESOLVED_PEAK_STRAIN:g}), so bonds beside "
+                         "a crack soften too and tear forces run above the force G_c predicts")  # fmt: skip
+        if notes:
+            out["warnings"] = notes
+        return out
 
     def launch(self, model, state_in, state_out, node_force, energy, mode: int, dt_s: float) -> None:
         state_args, fail_out = launch_common(model, state_in, state_out, mode)
