@@ -118,7 +118,7 @@ def main(argv=None) -> int:
     ap.add_argument("--fracture-energy-j-m2", type=float, default=2e4, help="cohesive G_c [J/m^2] (default 2e4)")
     ap.add_argument("--resolved", action="store_true",
                     help="the resolved film (sigma 8.9 MPa, G_c 7.85e4 J/m^2) on a 40 x 40 mm trouser, cohesive law only")
-    ap.add_argument("--out", help="folder for tear_mesh_study.png and .json")
+    ap.add_argument("--out", help="folder for tear_mesh_study.png and .json (tear_mesh_study_resolved.* with --resolved)")
     args = ap.parse_args(argv)
     length_m = args.length_mm * 1e-3
     # a long specimen tears further than the default 400 % grip separation allows: let the grips run to the end
@@ -158,9 +158,10 @@ def main(argv=None) -> int:
             ax.grid(alpha=0.3)
             ax.legend(fontsize=8)
         Path(args.out).mkdir(parents=True, exist_ok=True)
-        fig.savefig(Path(args.out) / "tear_mesh_study.png", dpi=120)
+        stem = "tear_mesh_study_resolved" if args.resolved else "tear_mesh_study"
+        fig.savefig(Path(args.out) / f"{stem}.png", dpi=120)
         rows_out = [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows]
-        (Path(args.out) / "tear_mesh_study.json").write_text(json.dumps({"runs": rows_out, "change_with_spacing": spacing_changes(rows)}, indent=2))
+        (Path(args.out) / f"{stem}.json").write_text(json.dumps({"runs": rows_out, "change_with_spacing": spacing_changes(rows)}, indent=2))
     return 0
 
 
