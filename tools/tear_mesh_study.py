@@ -37,7 +37,7 @@ SMALL_SPECIMEN = dict(width_m=0.012, length_m=0.024, slit_length_m=0.009, clamp_
 COHESIVE = dict(bond_law="cohesive", cohesive_strength_Pa=5e6, fracture_energy_J_m2=2e4)
 ELASTIC = dict(bond_law="elastic", bond_strength_Pa=5e6)
 LAWS = {"elastic": ELASTIC, "cohesive": COHESIVE}
-# A film the u = 1 mm lattice resolves (docs/tear.md, "A resolved tear"): separation stretch s_f = 9.8 mm = 9.8 u,
+# A film the u = 1 mm lattice resolves (docs/tear.md, "A resolved tear"): separation stretch s_f = 9.7 mm = 9.7 u,
 # peak strain F_0 / (k u) = 1.5, so the crack's neighbours barely soften; legs 20 mm wide (strain 0.27).
 RESOLVED = dict(bond_law="cohesive", cohesive_strength_Pa=8.9e6, fracture_energy_J_m2=7.85e4)
 RESOLVED_SPECIMEN = dict(width_m=0.04, length_m=0.04, slit_length_m=0.015, clamp_length_m=0.006, max_elongation=8.0)
