@@ -538,9 +538,7 @@ def common_summary(result: ProtocolResult, model: Model, peak_force_N: float, re
     qs = quasi_static_indicators(result, peak_force_N)
     for w in qs["warnings"] if warn else ():
         log.warning("%s", w)
-    diag = model.bond_law.diagnostics(model, resolved.get("dt_s", 0.0))
-    for w in diag.get("warnings", ()) if warn else ():
-        log.warning("%s", w)
+    diag = model.bond_law.diagnostics(model, resolved.get("dt_s", 0.0))  # its warnings were logged before the run
     if warn and diag.get("dashpot_saturation", 0.0) > 0.1:
         log.warning("the dashpot is too stiff for the step (c dt w = %.3g): its force saturates below c ds/dt; "
                     "raise --mass-scale to resolve it", diag["dashpot_saturation"])  # fmt: skip
@@ -603,6 +601,8 @@ def run_and_report(protocol, setup: ProtocolSetup, out_dir=None, reference=None,
     size = check_run_size(setup.spec, force=force)
     drive(setup.spec)  # a clamp or body that would jump per step: refused before the folder exists
     m = setup.model
+    for w in m.bond_law.diagnostics(m, setup.spec.dt_s).get("warnings", ()):  # e.g. a cohesive film the lattice does not resolve
+        log.warning("%s", w)
     log.debug("%s: %d nodes, %d bonds, law %s, dt %.4g s (stable bound %.4g s), force terms %s", setup.spec.name, m.node_count,
               m.bond_count, m.bond_law.name, setup.spec.dt_s, setup.solver.stable_dt_s, [t.name for t in setup.solver.force_terms])  # fmt: skip
     out = prepare_run_dir(out_dir, setup.spec.name, overwrite)

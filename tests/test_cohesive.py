@@ -195,3 +195,17 @@ def test_the_law_reports_and_warns_how_well_the_lattice_resolves_the_tear():
         assert d["separation_stretch_over_spacing"] == pytest.approx(8 * gc / (3 * (1 + math.sqrt(2)) * sigma * 1e-3), rel=1e-12)
         assert d["peak_strain"] == pytest.approx(0.75 * sigma * 1e-5 / 43.3, rel=1e-12)
         assert len(d.get("warnings", [])) == n_warn
+
+
+def test_an_unresolved_cohesive_film_is_warned_about_before_the_run(tmp_path, caplog):
+    """A run of a film the lattice does not resolve logs the law's warning, and its summary keeps it."""
+    import json
+    import logging
+
+    cfg = tensile.TensileConfig(width_m=0.004, length_m=0.008, spacing_m=1e-3, speedup=400.0, frames=20, bond_law="cohesive",
+                                cohesive_strength_Pa=16e6, fracture_energy_J_m2=6e4)  # fmt: skip
+    with caplog.at_level(logging.WARNING, logger="mulchwarp"):
+        tensile.run(cfg, out_dir=tmp_path / "run", write_usd=False, progress=False)
+    logged = [r.getMessage() for r in caplog.records if "separation stretch is only" in r.getMessage()]
+    assert len(logged) == 1 and "use a spacing <= 0.518 mm" in logged[0]
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["bond_law"]["warnings"] == logged

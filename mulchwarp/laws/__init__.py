@@ -113,7 +113,7 @@ class BondLaw:
         return 1.0
 
     def diagnostics(self, model, dt_s: float) -> dict:
-        """Numbers about how the law behaves at this step (reported in the summary); a ``warnings`` list is logged too."""
+        """Numbers about how the law behaves at this step (reported in the summary); a ``warnings`` list is logged before a run."""
         return {}
 
     # -- the force kernel ---------------------------------------------------------------------
