@@ -152,7 +152,7 @@ def main(argv=None) -> int:
             pred = next((r.get("predicted_tear_force_N") for r in rows if r["law"] == name), None)
             if pred:
                 ax.axhline(pred, color="k", ls=":", label=f"predicted from G_c: {pred:.3g} N")
-            ax.set_title(f"{name} bonds", fontsize=10)
+            ax.set_title(f"{name} bonds" + (": sigma 8.9 MPa, G_c 7.85e4 J/m^2, 40 x 40 mm trouser" if args.resolved else ""), fontsize=10)
             ax.set_xlabel("grip separation [mm]")
             ax.set_ylabel("tear force [N]")
             ax.grid(alpha=0.3)
