@@ -70,20 +70,19 @@ def run_case(spacing_m: float, law: dict, frames: int = 400, speedup: float = 50
     }
     if cfg.bond_law == "cohesive":
         law_obj = m.bond_law
-        # the energy each bond really dissipates in the model: 0.5 F_0 s_f from its own arrays
-        e_bond = 0.5 * m.bond_break_force_np * m.law_arrays["bond_separation_stretch"].numpy()
-        out["dissipated_per_length_over_GcD"] = float(e_bond[cut].sum() / max(torn[-1], 1e-12) / (law_obj.fracture_energy_J_m2 * cfg.thickness_m))
+        budget = energy_budget(res, m, cut, intact, cfg, law_obj)
+        # the energy the crack's bonds really dissipate in the model: 0.5 F_0 s_f each, from the law's own arrays
+        out["dissipated_per_length_over_GcD"] = budget["broken_bonds"]
         leg = 4.0 / 3.0 * law_obj.stiffness_N_m * 0.5 * cfg.width_m  # E D w of a leg (compression lattice)
         out["predicted_tear_force_N"] = trouser_tear_force_N(law_obj.fracture_energy_J_m2, cfg.thickness_m, leg)
-        out["energy_per_length_over_GcD"] = energy_budget(res, m, cut, cfg, law_obj)
+        out["energy_per_length_over_GcD"] = budget
     out["_force"] = (res.column("displacement_m").tolist(), f.tolist())
     return out
 
 
-def energy_budget(res, model, cut, cfg, law) -> dict:
-    """Work of the grips and where it went, per unit tear length over G_c D (cohesive law)."""
+def energy_budget(res, model, cut, intact, cfg, law) -> dict:
+    """Work of the grips and where it went, per unit tear length over G_c D (cohesive law; ``cut``: the crack's broken bonds)."""
     dissipated, stored = bond_energy_J(model, res.final_state)
-    intact = res.final_state.bond_intact()
     scale = max(float(res.column("torn_length_m")[-1]), 1e-12) * law.fracture_energy_J_m2 * cfg.thickness_m
     work = float(np.trapezoid(res.column("force_N"), res.column("displacement_m")))  # grip force x grip separation
     parts = {

@@ -9,7 +9,7 @@ lift; ``--soil-rolling 0`` here), its settled fill is written out, and YADE 2023
 same test from those positions (``tools/yade_repose_run.py``: the tube as facets on the inner
 radius, lifted by a TranslationEngine, Hertz-Mindlin with the same E, Poisson, density,
 friction and restitution, the same dt). Both heaps are measured by the same fit
-(``mulchwarp.protocols.repose.repose_angle``). mulchwarp's own run is ``mulchwarp repose``'s,
+(``mulchwarp.protocols.repose.heap_on_base``). mulchwarp's own run is ``mulchwarp repose``'s,
 written to a temporary run folder.
 """
 
@@ -64,9 +64,7 @@ def main(argv=None) -> int:
         yade_wall = time.perf_counter() - t0
         line = re.search(r"yade repose: .*", proc.stdout)
         rows = np.loadtxt(out)
-        ypos, yfree = rows[:, :3], rows[:, 4] == 0
-        floor = float((ypos[~yfree, 2] + rows[~yfree, 3]).max()) if (~yfree).any() else 0.0  # the rough base's top, as summarize
-        yade = repose.repose_angle(ypos[yfree] - [0.0, 0.0, floor], rows[yfree, 3])
+        yade = repose.heap_on_base(rows[:, :3], rows[:, 3], rows[:, 4] == 0)  # measured as mulchwarp's summary measures it
         t0 = time.perf_counter()
         ours = repose.run(cfg, out_dir=os.path.join(tmp, "mulchwarp"), write_usd=False, progress=False)
         ours_wall = time.perf_counter() - t0

@@ -248,6 +248,14 @@ def repose_angle(pos: np.ndarray, radii: np.ndarray) -> dict:
     }
 
 
+def heap_on_base(pos: np.ndarray, radii: np.ndarray, free: np.ndarray) -> dict:
+    """:func:`repose_angle` of the free particles, heights measured from the top of the rough base (the fixed ones)."""
+    floor = float((pos[~free, 2] + radii[~free]).max()) if (~free).any() else 0.0
+    heap = repose_angle(pos[free] - [0.0, 0.0, floor], radii[free])
+    heap["base_top_m"] = floor
+    return heap
+
+
 def summarize(setup, result, resolved: dict, reference, out: Path) -> dict:
     state = result.final_state
     model = setup.model
@@ -260,9 +268,7 @@ def summarize(setup, result, resolved: dict, reference, out: Path) -> dict:
     else:
         radii = model.soil.radius_np
     free = ~model.soil.soil.fixed
-    floor = float((pos[~free, 2] + radii[~free]).max()) if (~free).any() else 0.0  # the top of the rough base
-    heap = repose_angle(pos[free] - [0.0, 0.0, floor], radii[free])
-    heap["base_top_m"] = floor
+    heap = heap_on_base(pos, radii, free)
     f = result.column("force_N")
     summary = {
         **common_summary(result, model, float(np.abs(f).max()) if f.size else 0.0, resolved, out, warn=False),
