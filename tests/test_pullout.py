@@ -93,10 +93,10 @@ def test_the_smoothed_peak_is_the_largest_mean_over_a_millimetre_of_pull(shallow
     loop = np.array([y[np.abs(x - xi) <= 0.5 * w * (1 + 1e-6)].mean() for xi in x])
     np.testing.assert_allclose(pullout.window_mean(x, y, w), loop, rtol=1e-12, atol=1e-15)
     k = int(np.argmax(means))
-    assert summary["peak_force_smoothed_N"] == pytest.approx(means[k], rel=1e-9)  # (curve.csv: 10 digits)
-    assert summary["displacement_at_smoothed_peak_m"] == pytest.approx(d[k], rel=1e-9)
+    assert summary["peak_force_smoothed_N"] == pytest.approx(means[k], rel=1e-8)  # (curve.csv: 9 significant digits)
+    assert summary["displacement_at_smoothed_peak_m"] == pytest.approx(d[k], rel=1e-8)
     assert summary["peak_force_smoothed_N"] <= summary["peak_force_N"]
-    assert summary["smoothed_peak_over_theory"] == pytest.approx(means[k] / summary["theory_force_N"], rel=1e-9)
+    assert summary["smoothed_peak_over_theory"] == pytest.approx(means[k] / summary["theory_force_N"], rel=1e-8)
 
 
 def test_a_deeper_strip_holds_harder(shallow, tmp_path):
