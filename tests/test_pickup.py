@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 
 import numpy as np
 import pytest
@@ -56,6 +57,20 @@ def test_nothing_passes_into_the_tine(depth_runs, depth):
     assert s["max_soil_body_overlap_ratio"] < 0.1  # soil grains overlap the tine and walls by under a tenth of a radius
     if s["broken_bonds"] == 0:  # (a grain that tears the film drops through its new hole, grazing the rim: not a penetration)
         assert s["max_soil_film_overlap_ratio"] < 0.1
+    if depth >= 5.0:  # nothing flings the film: its rms speed stays near the tine's (1.0-1.7 x here; 69 x where the
+        # soil-film contact kicked it, docs/pickup.md). At 2 mm it reaches 3.75 x, a smaller kick of the same kind
+        assert s["film_speed_check"]["held"]
+
+
+def test_the_film_speed_check_is_the_rms_speed_of_the_most_energetic_row(caplog):
+    ke = np.array([0.0, 1e-6, 4e-6, 2e-6])  # J, a film of 2 mg: 2 m/s rms at the third row
+    held = pickup.film_speed_check(ke, 2e-6, 1.0)
+    assert held["peak_rms_speed_m_s"] == pytest.approx(np.sqrt(2 * 4e-6 / 2e-6), rel=1e-12)
+    assert held["ratio"] == pytest.approx(2.0, rel=1e-12) and held["held"] and held["warning"] is None
+    with caplog.at_level(logging.WARNING, logger="mulchwarp"):
+        flung = pickup.film_speed_check(ke, 2e-6, 0.3)  # 6.7 x a slow tool's speed
+    assert not flung["held"] and flung["ratio"] == pytest.approx(2.0 / 0.3, rel=1e-12)
+    assert flung["warning"] in caplog.text and "6.67 x" in flung["warning"]
 
 
 @pytest.mark.parametrize("depth", DEPTHS_MM)

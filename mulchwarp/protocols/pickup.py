@@ -33,6 +33,7 @@ draft, soil moved (particles displaced more than a diameter), largest penetratio
 from __future__ import annotations
 
 import dataclasses
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -49,10 +50,12 @@ from ..soilconfig import SoilFields
 from . import Protocol, register
 
 KM_H = 1.0 / 3.6
+log = logging.getLogger(__name__)
 TIP_FORWARD_M, TIP_DROP_M = 12e-3, 5e-3
 RISE_M = 0.03
 DROP_M = 8e-3  # the tine is lowered this far into its working depth before it moves forward
 LEAD_M = 10e-3  # the tine starts this far before the film and ends this far past it
+FLUNG_SPEED_RATIO = 5.0  # a film whose rms speed passes this many times the tool's fastest point is flagged
 START_WINDOW_M = 0.012  # the grains 18 mm behind to 6 mm ahead of the tine's point decide its start height
 ROTOR_TEETH, ROTOR_TOOTH_M, ROTOR_START_RAD = 3, 0.015, np.radians(60.0)  # the rotary picker's teeth: count, length, first one's angle
 PREVIEW = dict(bin_length_m=0.08, bin_width_m=0.024, soil_depth_m=0.012, film_length_m=0.02, film_width_m=0.012, edge_band_m=0.003,
@@ -564,6 +567,7 @@ def summarize(setup, result, resolved: dict, reference, out: Path) -> dict:
         moved = int(np.count_nonzero(d > 2.0 * cfg.particle_radius_m))
     in_pass = (t >= float(scene.get("enter_time_s", 0.0))) & (t <= float(scene.get("pass_time_s", np.inf)))
     f = result.column("force_N")
+    speed = film_speed_check(result.column("kinetic_energy_J"), float(mass.sum()), float(setup.control.max_drive_speed_m_s))
     summary = {
         **common_summary(result, model, float(np.abs(f).max()) if f.size else 0.0, resolved, out, warn=False),
         "lifted_fraction": float(mass[high].sum() / mass.sum()),
@@ -586,6 +590,7 @@ def summarize(setup, result, resolved: dict, reference, out: Path) -> dict:
         "max_penetration_m": float(result.column("max_penetration_m").max()) if f.size else 0.0,
         "max_soil_body_overlap_ratio": float(result.column("soil_body_overlap_ratio").max()) if f.size else 0.0,
         "max_soil_film_overlap_ratio": float(result.column("soil_film_overlap_ratio").max()) if f.size else 0.0,
+        "film_speed_check": speed,
         "scene": {k: v for k, v in scene.items() if k != "core_box_m"},
         "working_depth_m": cfg.working_depth_m,
         "speed_m_s": cfg.speed_m_s * cfg.speedup,
@@ -598,6 +603,28 @@ def summarize(setup, result, resolved: dict, reference, out: Path) -> dict:
                  "area_removed_fraction": max(0.0, 1.0 - float(setup.film.facet_area_m2.sum()) / (cfg.geometry()["film_length_m"] * cfg.geometry()["film_width_m"]))},
     }  # fmt: skip
     return summary
+
+
+def film_speed_check(kinetic_energy_J: np.ndarray, film_mass_kg: float, tool_speed_m_s: float,
+                     ratio_limit: float = FLUNG_SPEED_RATIO) -> dict:
+    """The film's rms speed at its most energetic row, sqrt(2 KE / m), against the tool's fastest point.
+
+    A tool drags, lifts and flicks the film at about its own speed; a film moving many times faster was thrown by
+    something else: a tear's elastic recoil, or a node kicked by the soil-film contact (docs/pickup.md, "Not mended
+    yet"). Past ``ratio_limit`` the check logs a warning. Returns ``{"peak_rms_speed_m_s", "tool_speed_m_s",
+    "ratio", "ratio_limit", "held", "warning"}``.
+    """
+    ke = float(np.max(kinetic_energy_J)) if np.size(kinetic_energy_J) else 0.0
+    rms = float(np.sqrt(2.0 * max(ke, 0.0) / film_mass_kg)) if film_mass_kg > 0.0 else 0.0
+    ratio = rms / tool_speed_m_s if tool_speed_m_s > 0.0 else 0.0
+    warning = None
+    if ratio > ratio_limit:
+        warning = (f"the film moved at {rms:.3g} m/s rms at its fastest, {ratio:.3g} x the tool's fastest point (more than "
+                   f"{ratio_limit:g} x): a tear's recoil, or film nodes kicked by the soil-film contact where grains pinch a "
+                   f"creased film (a known numerical fault, docs/pickup.md); read the lifted and torn numbers with care")
+        log.warning("%s", warning)
+    return {"peak_rms_speed_m_s": rms, "tool_speed_m_s": tool_speed_m_s, "ratio": ratio, "ratio_limit": ratio_limit,
+            "held": warning is None, "warning": warning}
 
 
 def write_pictures(setup, result, summary: dict, out: Path, reference=None) -> None:
@@ -648,6 +675,8 @@ def format_summary(summary: dict) -> str:
         f"{summary['soil_particles']} particles",
         f"largest penetration: film into the tool {summary['max_penetration_m'] * 1e6:.2g} um, soil into the tool and walls "
         f"{100 * summary['max_soil_body_overlap_ratio']:.2g}% r, soil into film {100 * summary['max_soil_film_overlap_ratio']:.2g}% r",
+        *([f"film speed: {summary['film_speed_check']['peak_rms_speed_m_s']:.3g} m/s rms at its fastest, "
+           f"{summary['film_speed_check']['ratio']:.3g} x the tool's fastest point"] if summary.get("film_speed_check") else []),
         f"{summary['steps']} steps in {summary['wall_time_s']:.1f} s = {summary['steps_per_second']:.4g} steps/s on {summary['device']}",
     ])  # fmt: skip
 
