@@ -675,8 +675,8 @@ def format_summary(summary: dict) -> str:
         f"{summary['soil_particles']} particles",
         f"largest penetration: film into the tool {summary['max_penetration_m'] * 1e6:.2g} um, soil into the tool and walls "
         f"{100 * summary['max_soil_body_overlap_ratio']:.2g}% r, soil into film {100 * summary['max_soil_film_overlap_ratio']:.2g}% r",
-        *([f"film speed: {summary['film_speed_check']['peak_rms_speed_m_s']:.3g} m/s rms at its fastest, "
-           f"{summary['film_speed_check']['ratio']:.3g} x the tool's fastest point"] if summary.get("film_speed_check") else []),
+        *([(f"film speed: {summary['film_speed_check']['peak_rms_speed_m_s']:.3g} m/s rms at its fastest, "
+            f"{summary['film_speed_check']['ratio']:.3g} x the tool's fastest point")] if summary.get("film_speed_check") else []),
         f"{summary['steps']} steps in {summary['wall_time_s']:.1f} s = {summary['steps_per_second']:.4g} steps/s on {summary['device']}",
     ])  # fmt: skip
 
