@@ -57,10 +57,10 @@ def atomic_write_bytes(path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-def read_npz(path, what: str, fmt: str, kind: str) -> tuple:
+def read_npz(path, what: str, fmt: str, kind: str, arrays: bool = True) -> tuple:
     """(metadata, {name: array}) of an .npz file of ours with a JSON ``meta`` entry in format ``fmt``;
     InputError naming ``what`` ("checkpoint file", "soil bed file") when it is missing, unreadable (not a mulchwarp ``kind``)
-    or another format."""
+    or another format. ``arrays=False``: the metadata alone (the arrays are not read; the dict is empty)."""
     import numpy as np
 
     from .errors import InputError
@@ -71,9 +71,9 @@ def read_npz(path, what: str, fmt: str, kind: str) -> tuple:
     try:
         with np.load(path, allow_pickle=False) as z:
             meta = json.loads(str(z["meta"]))
-            arrays = {k: z[k] for k in z.files if k != "meta"}
+            data = {k: z[k] for k in z.files if k != "meta"} if arrays else {}
     except (OSError, ValueError, KeyError) as exc:
         raise InputError(f"{what} {path}: not a mulchwarp {kind} ({type(exc).__name__}: {exc})") from None
     if meta.get("format") != fmt:
         raise InputError(f"{what} {path}: unknown format {meta.get('format')!r}")
-    return meta, arrays
+    return meta, data

@@ -222,15 +222,19 @@ class Resume:
             ctrl.set_body_motion(name, velocity_m_s=v, angular_velocity_rad_s=self.control.body_angular_velocity_rad_s[name])
 
 
-def read_meta(path) -> dict:
-    """The metadata of a run checkpoint (no model needed): InputError if it is not one."""
-    from .checkpoint import FORMAT
-    from .jsonio import read_npz
-
-    meta = read_npz(path, "resume checkpoint", FORMAT, "checkpoint")[0].get("metadata") or {}
+def _run_meta(meta: dict, path) -> dict:
+    """``meta`` (a checkpoint's metadata), or InputError if it is not a protocol run's."""
     if meta.get("kind") != KIND:
         raise InputError(f"{path} is a checkpoint, but not of a protocol run (it has no run progress)")
     return meta
+
+
+def read_meta(path) -> dict:
+    """The metadata of a run checkpoint (no model needed; the arrays are not read): InputError if it is not one."""
+    from .checkpoint import FORMAT
+    from .jsonio import read_npz
+
+    return _run_meta(read_npz(path, "resume checkpoint", FORMAT, "checkpoint", arrays=False)[0].get("metadata") or {}, path)
 
 
 def read_resume(path, model) -> Resume:
@@ -238,8 +242,7 @@ def read_resume(path, model) -> Resume:
     from .checkpoint import load_checkpoint_extra
 
     state, control, meta, extra = load_checkpoint_extra(path, model)
-    if meta.get("kind") != KIND:
-        raise InputError(f"{path} is a checkpoint, but not of a protocol run (it has no run progress)")
+    _run_meta(meta, path)
     rows = extra.get("rows", np.zeros((0, 0)))
     return Resume(state, control, RunProgress(**meta["progress"]), meta.get("pacer", {}), meta.get("stop_rule", {}),
                   int(meta["keeper_regular"]), int(meta["csv_bytes"]), [r for r in rows], _unpack_frames(extra),
