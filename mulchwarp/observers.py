@@ -168,7 +168,10 @@ class ProgressObserver:
     ``LINE_EVERY_S`` seconds (a 20-minute scene would say nothing for 2 minutes), with an ETA.
 
     The total is the steps to the maximum elongation until the stop rule fires; from then on
-    it is the step where the run will end, so the bar ends at 100 %.
+    it is the step where the run will end, so the bar ends at 100 %. Where the protocol expects the run to stop
+    sooner (``longest_steps``: the steps to the maximum elongation; the total: to the expected end,
+    :func:`mulchwarp.protocol.expected_steps`) the total is the expected end until the run goes past it; then one
+    line says so and the total is ``longest_steps``.
 
     A paced run (``paced``: :class:`mulchwarp.protocol.LoadPacer` loads faster while the film is far from failure)
     takes fewer steps than that total: until the stop rule fires its progress is the loading's, the loading clock
@@ -185,8 +188,10 @@ class ProgressObserver:
     ESTIMATE_OFF_BY = 1.5  # ... and a line says the measured total when the two differ by more than this factor
 
     def __init__(self, name: str, total_steps: int, terminal: bool, estimate_s: float | tuple | None = None, start_step: int = 0,
-                 paced: bool = False, start_clock: float | None = None):  # fmt: skip
+                 paced: bool = False, start_clock: float | None = None, longest_steps: int | None = None):  # fmt: skip
         self.name, self.total, self.terminal, self.paced = name, int(total_steps), terminal, bool(paced)
+        self.longest = max(self.total, int(longest_steps or 0))  # the total once the run goes past its expected end
+        self._stop_fired = False
         self.start = int(start_step)  # a resumed run starts here: its rate counts the steps since
         self.start_clock = float(self.start if start_clock is None else start_clock)
         if estimate_s is not None and not isinstance(estimate_s, tuple):
@@ -215,6 +220,7 @@ class ProgressObserver:
     def set_total(self, total_steps: int) -> None:
         """The stop rule fired: the run ends at step ``total_steps``."""
         self.total = max(1, int(total_steps))
+        self._stop_fired = True
         if self.paced:  # the next row starts the tail from where the loading's progress is
             self._tail, self._tail_pending = None, True
             return
@@ -239,9 +245,31 @@ class ProgressObserver:
         eta = elapsed * (self.total - step) / (step - self.start) if step > self.start else float("nan")
         return pct, eta, f"{step:,} of {self.total:,} steps"
 
+    def _past_expected_end(self, ctx) -> None:
+        """The run went past the end it was expected to stop by (and its stop rule has not fired): count on to the longest."""
+        if self._stop_fired or self.total >= self.longest or (float(ctx.clock) if self.paced else ctx.step) < self.total:
+            return
+        text = (f"{self.name}: not stopped by step {self.total:,} as expected; it goes on to step {self.longest:,} at the "
+                "latest")  # fmt: skip
+        self.total = self.longest
+        pct = 100.0 * (float(ctx.clock) if self.paced else ctx.step) / self.total  # the share of the longer way
+        self._next_pct = 10 * (int(pct // 10) + 1)
+        if self.paced:
+            self._pct = pct  # the loading's share goes back once, to that of the longer way
+        if self._bar is not None:
+            if self.paced:
+                self._bar.n = pct
+            else:
+                self._bar.total = self.total
+            self._bar.refresh()
+            self._bar.write(text, file=sys.stderr)
+        else:
+            print(text, file=sys.stderr, flush=True)
+
     def on_row(self, ctx: FrameContext) -> None:
         now = time.perf_counter()
         elapsed = now - self._t0
+        self._past_expected_end(ctx)
         pct, eta, what = self._progress(ctx, elapsed)
         pct = max(pct, self._pct) if self.paced else pct  # a paced run's share never goes back
         self._pct = pct

@@ -100,6 +100,11 @@ class ProtocolSpec:
         usd_soil_every: write every n-th soil particle to the USD (and so to the VTK export).
         initial_state: the State the run starts from (a prepared scene, e.g. a film buried in a
             settled bed; its clock at 0); default the model's rest state.
+        expected_elongation: where the stop rule fires at the latest in a run that goes as the protocol
+            expects (the repose: the tube has risen past the settled fill's top, and the heap's settle time
+            has passed), in the unit of ``max_elongation``; the announced wall time and the progress count to
+            it, a run that goes past it counts on to ``max_elongation``. The rows and the end follow
+            ``max_elongation`` alone. None: the run is expected to go to ``max_elongation``.
         anchor_clamp may be None when the soil holds the film (pull-out): ``force_anchor_N`` is
         then the force of the soil and the bodies on the film, against the pull.
     """
@@ -132,6 +137,7 @@ class ProtocolSpec:
     approach_preload_N: float | None = None
     initial_state: object = None
     usd_soil_every: int = 1
+    expected_elongation: float | None = None
 
     def _anchor_velocity(self) -> np.ndarray:
         return np.zeros(3) if self.anchor_clamp is None else np.asarray(self.clamp_velocity_m_s[self.anchor_clamp], float)
@@ -295,6 +301,15 @@ def planned_steps(spec: ProtocolSpec) -> int:
     return max(1, int(math.ceil(total_time / spec.dt_s)))
 
 
+def expected_steps(spec: ProtocolSpec) -> int:
+    """Steps to where the run is expected to end at the latest (``spec.expected_elongation``), at most the planned steps."""
+    planned = planned_steps(spec)
+    if spec.expected_elongation is None:
+        return planned
+    total_time = spec.expected_elongation * spec.gauge_length_m / spec.separation_speed_m_s
+    return max(1, min(planned, int(math.ceil(total_time / spec.dt_s))))
+
+
 def estimate_wall_s(spec: ProtocolSpec, steps: int) -> float | None:
     """Seconds that ``steps`` steps of ``spec`` take on a CPU, from what one step holds (the NS_PER_* costs): the film's
     nodes in each of its sub-steps (their air drag where the solver has it), the nodes' and the particles' contacts
@@ -344,28 +359,32 @@ def check_run_size(spec: ProtocolSpec, force: bool = False) -> dict:
     """Steps and an estimated wall time of the run; InputError above MAX_STEPS unless ``force``, a warning above WARN_STEPS.
 
     ``estimated_wall_s``: seconds (:func:`estimate_wall_s`), (shortest, longest) for a paced run (:class:`LoadPacer`:
-    it may take down to 1 / its fastest pace of the steps), None off a CPU."""
+    it may take down to 1 / its fastest pace of the steps), None off a CPU; for the run to ``expected_steps`` where the
+    protocol expects it to stop sooner (``ProtocolSpec.expected_elongation``)."""
     steps = planned_steps(spec)
+    expected = expected_steps(spec)
     particles = spec.model.soil.count if spec.model.soil is not None else 0
-    longest = estimate_wall_s(spec, steps)
+    longest = estimate_wall_s(spec, expected)
     pacer = LoadPacer(spec)
     fastest = pacer.fastest if pacer.enabled else 1.0  # a paced run may take down to 1 / fastest of the steps
     est = None if longest is None else (longest / fastest, longest) if fastest > 1.0 else longest
     nodes = spec.model.node_count
     what = " and ".join([f"{nodes:,} nodes"] * bool(nodes or not particles) + [f"{particles:,} soil particles"] * bool(particles))
     text = f"{steps:,} steps of {spec.dt_s:.3g} s on {what} if it runs to its end"
+    if expected < steps:
+        text += f"; expected to stop by step {expected:,}"
     if fastest > 1.0:
         text += f", fewer while the load is paced (up to {fastest:g} x faster)"
         if longest is not None:
             text += f": about {duration_text(longest / fastest)} to {duration_text(longest)} on this CPU"
     elif longest is not None:
-        text += f", about {duration_text(longest)} on this CPU"
+        text += f", {'in ' if expected < steps else ''}about {duration_text(longest)} on this CPU"
     if steps > MAX_STEPS and not force:
         raise InputError(f"{text}: more than {MAX_STEPS:.0e} steps; raise --speedup or --mass-scale, shorten the test, "
                          "or pass --force to run it anyway")  # fmt: skip
     if steps > WARN_STEPS:
         log.warning("%s: a long run (more than %.0e steps)", text, WARN_STEPS)
-    return {"planned_steps": steps, "estimated_wall_s": est, "text": text}
+    return {"planned_steps": steps, "expected_steps": expected, "estimated_wall_s": est, "text": text}
 
 
 def drive(spec: ProtocolSpec, factor: float = 1.0) -> float:
@@ -445,9 +464,9 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
                 usd.write(f)
     bar = None
     if progress is not False:
-        bar = ProgressObserver(spec.name, total_steps, terminal=sys.stderr.isatty() if progress is None else True,
+        bar = ProgressObserver(spec.name, expected_steps(spec), terminal=sys.stderr.isatty() if progress is None else True,
                                estimate_s=estimated_wall_s if resume is None else None, start_step=state.step_count,
-                               paced=pacer.enabled, start_clock=lp.clock)  # fmt: skip
+                               paced=pacer.enabled, start_clock=lp.clock, longest_steps=total_steps)  # fmt: skip
         if lp.stop_at_step is not None:
             bar.set_total(lp.stop_at_step)
         observers.append(bar)

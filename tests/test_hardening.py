@@ -525,6 +525,39 @@ def test_a_paced_runs_progress_follows_its_loading_not_its_steps(capsys, monkeyp
     assert lines[-1] == "scene: 100% (6,000 of 6,000 steps), 60 s elapsed, ETA 0 s"
 
 
+def test_the_progress_counts_to_the_expected_end_and_on_to_the_planned_one_past_it(capsys, monkeypatch):
+    """A run the protocol expects to stop sooner (a heap at rest) counts its progress to that expected end; one that
+    stops there ends at 100 % of it, one that goes past it says so once and counts on to the planned end (a fake clock)."""
+    import types
+
+    from mulchwarp import observers
+
+    clock = [0.0]
+    monkeypatch.setattr(observers.time, "perf_counter", lambda: clock[0])
+
+    def run(stop_at):
+        clock[0] = 0.0
+        progress = observers.ProgressObserver("scene", 5000, terminal=False, longest_steps=20000)
+        for step in range(100, 20001, 100):  # 100 steps/s
+            clock[0] = step / 100.0
+            if step == stop_at:
+                progress.set_total(step)
+            progress.on_row(types.SimpleNamespace(step=step, clock=float(step), stopping=step == stop_at))
+            if step == stop_at:
+                break
+        return capsys.readouterr().err.splitlines()
+
+    err = run(stop_at=4000)  # the stop rule fired before the expected end
+    assert err[0] == "scene:  10% (500 of 5,000 steps), 5 s elapsed, ETA 45 s"
+    assert err[-1] == "scene: 100% (4,000 of 4,000 steps), 40 s elapsed, ETA 0 s" and not [ln for ln in err if "expected" in ln]
+    err = run(stop_at=12000)  # past it: one line, then the planned total
+    said = [ln for ln in err if "expected" in ln]
+    assert said == ["scene: not stopped by step 5,000 as expected; it goes on to step 20,000 at the latest"]
+    after = err[err.index(said[0]) + 1:]
+    assert after[0] == "scene:  30% (6,000 of 20,000 steps), 60 s elapsed, ETA 140 s"
+    assert all("of 20,000 steps" in ln for ln in after[:-1]) and after[-1] == "scene: 100% (12,000 of 12,000 steps), 120 s elapsed, ETA 0 s"
+
+
 def test_vtk_export_is_a_paraview_time_series(tmp_path):
     import meshio
 

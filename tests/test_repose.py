@@ -53,6 +53,14 @@ def test_rolling_resistance_and_friction_steepen_the_heap(tmp_path):
     for name in ("curve.csv", "profile.png", "config.resolved.json"):
         assert (tmp_path / "high" / name).is_file()
     assert high["max_soil_body_overlap_ratio"] < 0.1
+    # the run is expected to stop by the time the tube has risen past the settled fill's top and the settle time has
+    # passed (the announced time and the progress count to there): each of the three did, well before the planned end
+    from mulchwarp.protocol import expected_steps, planned_steps
+
+    for kw, got in (({"soil_rolling_friction": 0.05}, low), ({"soil_rolling_friction": 0.4}, high),
+                    ({"soil_friction": 0.1, "soil_rolling_friction": 0.4}, slippery)):  # fmt: skip
+        spec = repose.build(repose.ReposeConfig(**SMALL, **kw)).spec
+        assert got["steps"] <= expected_steps(spec) < 0.6 * planned_steps(spec), kw
     # a soil-only run folder: the USD holds the soil and the tube; VTK export writes the soil
     from mulchwarp.usd import read_run_usd
     from mulchwarp.vtk import export_vtk

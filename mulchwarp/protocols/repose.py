@@ -130,6 +130,12 @@ def build(config: ReposeConfig | None = None) -> ProtocolSetup:
     state, control = _settled_fill(cfg, model, solver, dt)
     speed = cfg.lift_speed_m_s * cfg.speedup
     rows_per_s = cfg.frames / (height / speed + cfg.settle_time_s)
+    # the heap stands no higher than the settled fill: the tube clears it by the time its bottom is 0.5 mm above the
+    # fill's top (HeapAtRest), and the run stops settle_time_s later at the latest, at the next row
+    fill_top_m = float(np.max(state.soil_pos.numpy()[~fixed, 2]))
+    clear_lift_m = max(0.0, fill_top_m + 0.5e-3 - bottom)
+    max_elongation = 1.0 + cfg.settle_time_s * speed / height
+    expected_elongation = (clear_lift_m + cfg.settle_time_s * speed) / height + max_elongation / max(1, cfg.frames)
     spec = ProtocolSpec(
         name="repose",
         model=model,
@@ -140,7 +146,8 @@ def build(config: ReposeConfig | None = None) -> ProtocolSetup:
         clamp_velocity_m_s={},
         gauge_length_m=height,  # "elongation" = lift / tube height
         dt_s=dt,
-        max_elongation=1.0 + cfg.settle_time_s * speed / height,
+        max_elongation=max_elongation,
+        expected_elongation=expected_elongation,
         frame_count=cfg.frames,
         usd_every=cfg.usd_every,
         tail_elongation=0.0,
