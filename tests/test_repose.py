@@ -35,7 +35,7 @@ def _angle(tmp_path, name, usd=False, **kw):
     return repose.run(repose.ReposeConfig(**SMALL, **kw), out_dir=tmp_path / name, progress=False, write_usd=usd)
 
 
-def test_rolling_resistance_and_friction_steepen_the_heap(tmp_path):
+def test_rolling_resistance_and_friction_steepen_the_heap(tmp_path, caplog):
     """On this 16 mm tube (163 free grains) the heap is 2-3 grains high: its fitted angle is the grains' roughness
     (seeds 0, 1, 2 gave 24.7/14.1/11.6 deg at mu_r 0.05 and 20.4/17.2/32.7 deg at 0.4), so the test checks what all
     the grains say: with more rolling resistance, or more friction, the heap stands taller and its grains run out
@@ -77,3 +77,18 @@ def test_rolling_resistance_and_friction_steepen_the_heap(tmp_path):
     assert len(tubes) == run.frame_count and last[:, 2].min() - first[:, 2].min() == pytest.approx(run.body_matrix[-1, k, 2, 3], abs=1e-9)
     assert run.body_matrix[-1, k, 2, 3] > 0
     assert (tmp_path / "high" / "side.png").is_file()
+    # a folder without its summary (a killed run): replot rebuilds it with the repose's own checks, not a tensile
+    # test's (no "not quasi-static at small strain" about clamp forces a repose has none of)
+    import logging
+
+    from mulchwarp.protocols import replot
+
+    (tmp_path / "high" / "summary.json").unlink()
+    curve = (tmp_path / "high" / "curve.csv").read_text().splitlines(keepends=True)
+    head, row = curve[0].strip().split(","), curve[2].strip().split(",")
+    row[head.index("elongation")] = "0.01"  # killed early, with a row in the tensile fit's window (the default run's rows are)
+    (tmp_path / "high" / "curve.csv").write_text("".join([*curve[:2], ",".join(row) + "\n"]))
+    with caplog.at_level(logging.WARNING):
+        replot(tmp_path / "high")
+    assert not [r for r in caplog.records if "quasi-static" in r.getMessage()], caplog.text
+    assert "angle_deg" in json.loads((tmp_path / "high" / "summary.json").read_text())

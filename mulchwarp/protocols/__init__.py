@@ -125,8 +125,10 @@ def replot(run_dir, animate: bool = False) -> Path:
     ref_file = (summary or {}).get("reference", {}).get("file")
     ref = read_reference(ref_file) if ref_file and Path(ref_file).exists() else None
     if summary is None or summary.get("postprocessing") != "done":
+        # warn=False: the protocol's own summarize says the warnings that apply to it (a repose or a pickup has no
+        # clamp forces to compare at small strain)
         base = summary or common_summary(result, setup.model, float(result.column("force_N").max()) if result.rows.size else 0.0,
-                                         resolved, run_dir)  # fmt: skip
+                                         resolved, run_dir, warn=False)  # fmt: skip
         summary = with_contact_check({**base, **protocol.summarize(setup, result, resolved, ref, run_dir), "postprocessing": "done (replot)"},
                                      setup.model)  # fmt: skip
         if "steps" in base:
