@@ -92,3 +92,24 @@ def test_rolling_resistance_and_friction_steepen_the_heap(tmp_path, caplog):
         replot(tmp_path / "high")
     assert not [r for r in caplog.records if "quasi-static" in r.getMessage()], caplog.text
     assert "angle_deg" in json.loads((tmp_path / "high" / "summary.json").read_text())
+
+
+def test_an_interrupted_repose_says_its_heap_is_not_finished(tmp_path, monkeypatch):
+    """Ctrl-C while the tube still holds the soil: the summary and its text say the heap is not finished."""
+    from mulchwarp import observers
+
+    write, seen = observers.CsvObserver.on_row, {"rows": 0}
+
+    def on_row(self, ctx):  # Ctrl-C at the 4th row
+        seen["rows"] += 1
+        if seen["rows"] == 4:
+            raise KeyboardInterrupt
+        write(self, ctx)
+
+    monkeypatch.setattr(observers.CsvObserver, "on_row", on_row)
+    summary = _angle(tmp_path, "cut")
+    assert summary["status"] == "interrupted" and summary["heap_finished"] is False
+    assert "the heap is not finished (the run was interrupted)" in repose.format_summary(summary)
+    monkeypatch.setattr(observers.CsvObserver, "on_row", write)
+    whole = _angle(tmp_path, "whole")
+    assert whole["heap_finished"] is True and "not finished" not in repose.format_summary(whole)

@@ -289,6 +289,8 @@ def summarize(setup, result, resolved: dict, reference, out: Path) -> dict:
     summary = {
         **common_summary(result, model, float(np.abs(f).max()) if f.size else 0.0, resolved, out, warn=False),
         **{k: v for k, v in heap.items()},
+        # an interrupted (or diverged) run's heap is where the run stopped: the tube may still hold the soil
+        "heap_finished": result.status not in ("interrupted", "diverged"),
         "particles": int(free.sum()),
         "base_particles": int((~free).sum()),
         "soil": {"friction": setup.config.soil_friction, "rolling_friction": setup.config.soil_rolling_friction,
@@ -346,6 +348,7 @@ def write_pictures(setup, result, summary: dict, out: Path, reference=None) -> N
 def format_summary(summary: dict) -> str:
     return "\n".join([
         f"status: {summary['status']} ({summary['message']})",
+        ("" if summary.get("heap_finished", True) else f"the heap is not finished (the run was {summary['status']}); so far: ") +
         f"angle of repose {summary['angle_deg']:.1f} deg (fit over {summary['fit_rings']} rings, rms {summary['fit_rms_m'] * 1e3:.2f} mm); "
         f"heap {summary['heap_height_m'] * 1e3:.1f} mm high, {summary['heap_radius_m'] * 1e3:.1f} mm radius",
         f"{summary['particles']} particles, mu {summary['soil']['friction']:g}, mu_r {summary['soil']['rolling_friction']:g}",
