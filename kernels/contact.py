@@ -382,11 +382,14 @@ def node_body_contact(
     # the candidates near a body (rebuilt on the host before each captured chunk): active_nodes[:active_count[0]]
     active_nodes: wp.array(dtype=wp.int32),
     active_count: wp.array(dtype=wp.int32),
+    # per node, bit b set: test body b (b < 31; the others always); a plane's bit is clear while the node is far from it
+    node_body_mask: wp.array(dtype=wp.int32),
 ):
     """Project free nodes out of every body and apply the contact and friction velocity change, over nodes.
 
     The first pass of a step clears the nodes' contact impulses and bodies; later passes (after
-    the facet corrections of an iteration) add to them."""
+    the facet corrections of an iteration) add to them. A body whose bit is clear in the node's mask is not
+    tested (a plane the node cannot reach within the chunk: the test would find no contact and change nothing)."""
     slot = wp.tid()
     if slot >= active_count[0]:
         return
@@ -401,7 +404,11 @@ def node_body_contact(
     v0 = v
     x_prev = x - v * dt
     r = contact_radius
+    tested = node_body_mask[i]
     for b in range(body_count):
+        if b < 31:
+            if ((tested >> b) & 1) == 0:
+                continue
         y = wp.vec3d()  # the node in the body's frame (not needed for a plane)
         if body_kind[b] != BODY_PLANE:  # far from the body's bounding sphere: no contact, no mesh query
             centre = body_pivot[b] + body_rotation[b] * (body_center0[b] - body_pivot0[b])

@@ -480,8 +480,14 @@ class BodyContact:
         self._facet_node_cols = np.ascontiguousarray(self._facet_nodes_np.reshape(-1, 3).T)  # (3, F): gathers run on rows
         self._longest = wp.zeros(1, dtype=wp.float64, device=d)
         self._max_bond_m = float(model.bond_initial_length_np.max()) if model.bond_count else 0.0
-        self._all_nodes_active = any(b.shape.kind == PLANE for b in bs.bodies)
+        self._all_nodes_active = False  # True: list every node and test it against every body (the same bits, slower; for the tests)
         self._planes_only = all(b.shape.kind == PLANE for b in bs.bodies)
+        # a node is tested against a plane only while it can reach it within the chunk: per node, one bit per body
+        # (bodies 0-30; the others are always tested) that node_body_contact tests; a mesh or sphere body's bit is
+        # always set (the kernel culls those by their bounding ball and box itself)
+        self._plane_normal0_np = np.array([np.asarray(b.shape.normal, dtype=np.float64) for b in bs.bodies]).reshape(-1, 3)
+        self._always_tested_bits = int(sum(1 << k for k, b in enumerate(bs.bodies[:31]) if b.shape.kind != PLANE))
+        self._node_body_mask = wp.full(max(model.node_count, 1), -1, dtype=wp.int32, device=d)
         # each mesh body's box in its own frame (8 corners), for the candidate lists
         self._box_corners = []
         for b in bs.bodies:
@@ -537,8 +543,20 @@ class BodyContact:
         bond_near = np.zeros(len(bn), dtype=bool)
         facet_near = np.zeros(len(fn), dtype=bool)
         vertices = []  # the sharp vertices that can reach one of the facets listed for their body
+        mask = np.full(model.node_count, self._always_tested_bits, dtype=np.int64)
         for k, b in enumerate(bs.bodies):
             if b.shape.kind == PLANE:
+                if self._all_nodes_active or k >= 31 or np.linalg.norm(omega[k]) > 0.0:
+                    near[:] = True  # a turning plane (or one past the mask's bits) is tested by every node
+                    mask |= (1 << k) if k < 31 else 0
+                    continue
+                # the node's height over the plane now, against the contact radius, the plane's travel and the
+                # nodes' (plus a bond length, for a node pushed there by a tool or the soil rather than by its speed)
+                height = (x - pivot[k]) @ (rot[k] @ self._plane_normal0_np[k])
+                reach = self.radius_m + np.linalg.norm(vel[k]) * horizon_s + node_travel + self._max_bond_m
+                close = height <= reach
+                near |= close
+                mask[close] |= 1 << k
                 continue
             centre = pivot[k] + rot[k] @ (bs.center0_np[k] - bs.pivot0_np[k])
             travel = (np.linalg.norm(vel[k]) + np.linalg.norm(omega[k]) * (bs.bound_radius_np[k] + np.linalg.norm(centre - pivot[k]))) * horizon_s
@@ -586,7 +604,10 @@ class BodyContact:
         near[fn[facets].ravel()] = True
         if self._all_nodes_active:
             near[:] = True
+            mask[:] = -1
         nodes = np.flatnonzero(near)
+        if model.node_count:
+            self._node_body_mask.assign(mask.astype(np.int32))
         # nodes off the list keep no stale contact (it would also switch off their damping); decided from the state
         # alone, so a run resumed from a checkpoint lists and resets exactly as the run that never stopped
         cb = state.node_contact_body.numpy()
@@ -744,7 +765,8 @@ class BodyContact:
             inputs=[model.node_mass, model.node_dof_locked, wp.float64(self.radius_m), bs.count, bs.kind, bs.watertight_reach, bs.mesh, bs.plane_normal,
                     bs.sphere_radius, bs.pivot0, bs.center0, bs.bound_radius, bs.half_extent, bs.friction, wp.float64(dt), control.body_velocity, control.body_omega, state.body_pivot,
                     state.body_rotation, state.body_pivot_prev, state.body_rotation_prev, state.node_pos, state.node_vel, first],
-            outputs=[int(self.use_memo), self._node_memo, state.node_contact_impulse, state.node_contact_body, *self._active["nodes"]],
+            outputs=[int(self.use_memo), self._node_memo, state.node_contact_impulse, state.node_contact_body, *self._active["nodes"],
+                     self._node_body_mask],
             device=model.device,
         )  # fmt: skip
 

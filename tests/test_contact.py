@@ -306,6 +306,44 @@ def test_contact_candidate_lists_change_nothing():
     assert out[0][1][2] > 0 and out[0][2] < out[1][2]  # in contact, and the list was a part of the film
 
 
+def test_nodes_far_from_a_plane_are_not_tested_against_it_and_that_changes_nothing():
+    """A film thrown at a floor and into a wall, under a ceiling it never reaches: each node is tested against a
+    plane only while it can reach it within the chunk (and listed only while it can reach some body). The run is
+    bit for bit the run that lists every node and tests it against every plane, and it did meet the floor and the wall."""
+    from mulchwarp.bodies import plane
+
+    film = mw.rectangle_film(0.01, 0.006, 1e-3)
+    x0 = film.node_pos_m.astype(np.float64) + [0.0, 0.0, 2e-3]
+    wall_x = float(x0[:, 0].max()) + 2e-3
+    out = []
+    for all_nodes in (False, True):
+        b = mw.ModelBuilder(film, mw.FilmMaterial(), mw.ElasticBond(43.3, compression=True))
+        b.add_ground(0.0, friction=0.5, name="floor")
+        b.add_body("wall", plane((wall_x, 0.0, 0.0), (-1.0, 0.0, 0.0)), friction=0.3)
+        b.add_body("ceiling", plane((0.0, 0.0, 0.05), (0.0, 0.0, -1.0)))
+        model = b.finalize("cpu")
+        solver, state, control = mw.Solver(model, gravity_m_s2=(0.0, 0.0, -9.81)), model.state(), model.control()
+        contact = solver.constraints[0]
+        contact._all_nodes_active = all_nodes
+        state.node_pos.assign(x0)
+        state.node_vel.assign(np.tile([0.5, 0.0, -0.3], (model.node_count, 1)))
+        dt = 0.5 * solver.stable_dt_s
+        solver.advance(state, control, dt, 50)
+        listed_early = int(contact._active["nodes"][1].numpy()[0])  # the wall is still 2 mm away, the floor 2 mm
+        touched = set()
+        for _ in range(20):
+            solver.advance(state, control, dt, int(0.5e-3 / dt))
+            m = solver.measure(state, control)  # the mean force since the last measure: a body met in that time pushed
+            touched |= {k for k, f in m.body_force_N.items() if np.linalg.norm(f) > 0.0}
+            assert m.max_penetration_m < 0.1 * model.node_radius_m
+        out.append((state.node_pos.numpy().copy(), state.node_vel.numpy().copy(), m.body_force_N["floor"].copy(), listed_early, touched))
+    np.testing.assert_array_equal(out[0][0], out[1][0])
+    np.testing.assert_array_equal(out[0][1], out[1][1])
+    np.testing.assert_array_equal(out[0][2], out[1][2])
+    assert out[0][4] == out[1][4] == {"floor", "wall"}  # it met both, never the ceiling
+    assert out[0][3] < out[1][3] == film.node_count  # at first only the nodes near the wall were listed
+
+
 def test_a_stretched_facet_in_contact_stays_on_the_candidate_list():
     """A facet touching the needle is listed however far its bonds are stretched: with a reach of rest-length bonds,
     a facet stretched around the 1 mm needle (2.4 mm bonds) dropped off the list while in contact, forgot its side
