@@ -405,6 +405,10 @@ def soil_forces(
     body_impulse: wp.array(dtype=wp.vec3d),
     body_angular_impulse: wp.array(dtype=wp.vec3d),
     stats: wp.array(dtype=wp.float64),
+    # per particle, bit b set: test body b (b < 31; the others always); a plane's bit is clear while the particle is far
+    # from it. hist_in_place != 0: the body histories are read and written in place (a far particle's is zero already)
+    body_mask: wp.array(dtype=wp.int32),
+    hist_in_place: wp.int32,
 ):
     """Over particles, after :func:`soil_pair_forces`: adds the body and film contacts to each particle's
     force and torque, the reactions on film nodes (added to node_force) and on bodies (impulses added),
@@ -440,7 +444,14 @@ def soil_forces(
         if pair_ratio[i] > zero:
             wp.atomic_max(stats, 2, pair_ratio[i])
     # bodies (kinematic)
+    tested = body_mask[i]
     for b in range(bodies.count * (parts & 1)):
+        if b < 31:
+            if ((tested >> b) & 1) == 0:  # a plane out of reach (SoilForces.prepare): no contact, a zero history
+                if mode != 0 and hist_in_place == 0:
+                    body_hist_t_out[i, b] = z3
+                    body_hist_r_out[i, b] = z3
+                continue
         if bodies.kind[b] != 1:  # not a plane: skip bodies whose box is out of reach (no mesh query)
             yb = to_body(xi, bodies.pivot[b], bodies.rotation[b], bodies.pivot0[b]) - bodies.center0[b]
             if outside_box(yb, bodies.half_extent[b], ri + wp.length(vi) * dt):

@@ -401,6 +401,18 @@ class SoilForces:
         self._film_listed = None
         self.use_film_list = True  # False: every particle at every film sub-step (the same bits, slower; for the tests)
         self._film_buffers = None  # (sub-steps, force increments, torque increments, touching flags)
+        # a particle is tested against a plane only while it can reach it within the chunk: per particle, one bit per
+        # body (bodies 0-30; the others are always tested) that soil_forces tests; a mesh, box or sphere body's bit is
+        # always set (the kernel culls those by their box itself). Made in prepare.
+        from .bodies import PLANE
+
+        bodies = model.bodies.bodies if model.bodies is not None else ()
+        self._planes = [(k, np.asarray(b.shape.normal, dtype=np.float64)) for k, b in enumerate(bodies) if b.shape.kind == PLANE and k < 31]
+        self._always_tested_bits = int(sum(1 << k for k, b in enumerate(bodies[:31]) if b.shape.kind != PLANE))
+        self._body_mask = wp.full(max(self.soil.count, 1), -1, dtype=wp.int32, device=d)
+        self._every_body = wp.full(max(self.soil.count, 1), -1, dtype=wp.int32, device=d)  # for a state not prepared here
+        self._mask_of = None  # the state the mask was made for
+        self.use_body_mask = True  # False: every particle against every body at every step (the same bits, slower; for the tests)
 
     # -- host-side preparation ---------------------------------------------------------------
 
@@ -440,11 +452,38 @@ class SoilForces:
         if skin >= 0.0 and good_for(skin, disp, film_disp) >= horizon_s:
             if self.has_film and self._film_list_of is not state.soil_film_cand:  # a state not listed here (a loaded checkpoint)
                 self._list_film_particles(state, state.soil_film_cand.numpy().reshape(self.soil.count, -1)[:, 0] >= 0)
-            return good_for(skin, disp, film_disp)
-        need = max(2.0 * rate * horizon_s, (rate + film_rate) * horizon_s if self.has_film else 0.0)
-        skin = min(max(self.skin_min_m, 1.25 * need), self.skin_max_m)
-        self._rebuild(state, skin)
-        return max(good_for(skin, 0.0, 0.0), 0.0)
+            good = good_for(skin, disp, film_disp)
+        else:
+            need = max(2.0 * rate * horizon_s, (rate + film_rate) * horizon_s if self.has_film else 0.0)
+            skin = min(max(self.skin_min_m, 1.25 * need), self.skin_max_m)
+            self._rebuild(state, skin)
+            good = max(good_for(skin, 0.0, 0.0), 0.0)
+        chunk_s = min(horizon_s, good)
+        self._mask_planes(state, control, x, chunk_s, rate * chunk_s + skin)
+        return good
+
+    def _mask_planes(self, state, control, x: np.ndarray, chunk_s: float, travel_m: float) -> None:
+        """Each particle's bits of the planes it can reach within the next ``chunk_s`` [s]: its centre's height over
+        the plane within its radius, ``travel_m`` (its travel bound over the chunk, as the Verlet lists', plus the
+        skin) and the plane's own travel. A turning plane is always tested."""
+        self._mask_of = state
+        if not self._planes:
+            return
+        mask = np.full(self.soil.count, self._always_tested_bits, dtype=np.int64)
+        if not self.use_body_mask:
+            mask[:] = -1
+        else:
+            pivot, rot = state.body_pivot.numpy(), state.body_rotation.numpy()
+            vel = control.body_velocity.numpy() if control is not None else np.zeros_like(pivot)
+            omega = control.body_omega.numpy() if control is not None else np.zeros_like(pivot)
+            radius = self.soil.radius_np
+            for k, normal0 in self._planes:
+                if np.linalg.norm(omega[k]) > 0.0:
+                    mask |= 1 << k
+                    continue
+                height = (x - pivot[k]) @ (rot[k] @ normal0)
+                mask[height <= radius + travel_m + np.linalg.norm(vel[k]) * chunk_s] |= 1 << k
+        self._body_mask.assign(mask.astype(np.int32))
 
     def _live_nodes(self, state) -> np.ndarray:
         """Indices of the film nodes on at least one intact facet (all three bonds intact), from the state's failure mask."""
@@ -644,7 +683,9 @@ class SoilForces:
                     state_in.soil_film_hist_r, int(film_into), *buffers],
             outputs=[state_in.soil_force, state_in.soil_torque, out.soil_body_hist_t, out.soil_body_hist_r, out.soil_film_hist_t,
                      out.soil_film_hist_r, node_force, state_in.node_contact_mass,
-                     out.soil_body_impulse, out.soil_body_angular_impulse, out.soil_stats],
+                     out.soil_body_impulse, out.soil_body_angular_impulse, out.soil_stats,
+                     self._body_mask if self._mask_of is state_in else self._every_body,
+                     int(out.soil_body_hist_t is state_in.soil_body_hist_t)],
             device=model.device,
         )  # fmt: skip
 

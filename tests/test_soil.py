@@ -259,6 +259,42 @@ def test_lists_rebuilt_every_step_or_per_chunk_give_the_same_motion():
     assert np.abs(a - b).max() < 1e-6 * R
 
 
+def test_particles_far_from_a_wall_are_not_tested_against_it_and_that_changes_nothing():
+    """A cloud collapsing in a box of a floor and four walls: each particle is tested against a plane only while it
+    can reach it within the chunk. The run is bit for bit the run that tests every particle against every plane
+    (positions, spins, the contact histories with the walls), every wall and the floor carried soil, and at the
+    start most particles were tested against no wall."""
+    from mulchwarp.soilbed import box_walls
+
+    pos, rad, vel, _ = _cloud(n=200, squeeze=1.15)
+    pos += [2 * R, 2 * R, 1.2 * R]
+    side = float(pos[:, :2].max()) + 2 * R
+    out = []
+    for masked in (True, False):
+        b = ModelBuilder(None)
+        b.add_soil(Soil(pos, rad, soil_soil=ContactPair(friction=0.5, rolling_friction=0.1), velocities_m_s=vel * 4.0))
+        box_walls(b, side, side)
+        model = b.finalize("cpu")
+        solver = Solver(model, gravity_m_s2=(0, 0, -G))
+        solver.soil.use_body_mask = masked
+        state, control = model.state(), model.control()
+        dt = model.stable_time_step()
+        solver.advance(state, control, dt, 50)
+        bits = solver.soil._body_mask.numpy()
+        walls_tested = int(np.count_nonzero(bits & 0b11110))  # bits 1-4: the four walls (bit 0: the floor)
+        pushed = set()
+        for _ in range(8):
+            solver.advance(state, control, dt, 400)
+            m = solver.measure(state, control)
+            pushed |= {k for k, f in m.soil["body_force_N"].items() if np.linalg.norm(f) > 0.0}
+            assert m.soil["max_body_overlap_ratio"] < 0.1
+        out.append((state.soil_pos.numpy(), state.soil_omega.numpy(), state.soil_body_hist_t.numpy(), walls_tested, pushed))
+    for a, c in zip(out[0][:3], out[1][:3]):
+        np.testing.assert_array_equal(a, c)
+    assert out[0][4] == out[1][4] == {"floor", "wall_x0", "wall_x1", "wall_y0", "wall_y1"}
+    assert out[0][3] < 0.5 * len(pos) and out[1][3] == len(pos)
+
+
 def test_same_inputs_give_bit_identical_soil_runs():
     pos, rad, vel, _ = _cloud(n=120, squeeze=1.1)
     soil = Soil(pos, rad, soil_soil=ContactPair(friction=0.5, rolling_friction=0.1), velocities_m_s=vel)
