@@ -37,6 +37,7 @@ BODY_MESH = wp.constant(0)
 BODY_PLANE = wp.constant(1)
 BODY_SPHERE = wp.constant(2)
 BODY_BOX = wp.constant(3)  # an exact box (the ``box`` primitive): its half sizes about center0, in its own frame
+VERTEX_HITS_MAX = wp.constant(8)  # facet contacts per sharp vertex that the counting pass keeps for the pushing one
 
 
 @wp.func
@@ -609,6 +610,12 @@ def body_vertex_facet_contact(
     # the vertices near the film (listed on the host before each captured chunk): active_vertices[:active_count[0]]
     active_vertices: wp.array(dtype=wp.int32),
     active_count: wp.array(dtype=wp.int32),
+    # the counting pass's contacts per vertex slot, read back by the pushing pass: vertex_hits[slot] of them (more than
+    # the row holds: VERTEX_HITS_MAX + 1, and the pushing pass queries again), each two entries of vertex_geometry's
+    # row: (w0, w1, w2, penetration) and (push direction, facet)
+    vertex_hits: wp.array(dtype=wp.int32),
+    vertex_geometry: wp.array2d(dtype=wp.vec4d),
+    keep_geometry: wp.int32,
 ):
     """Keep intact film facets at distance r from every sharp body vertex (thin tools, needle tips), over body vertices.
 
@@ -617,7 +624,9 @@ def body_vertex_facet_contact(
     travel is on the far side of the tool and left alone); for an open sheet, the side of the
     vertex's previous position. Several vertices may press on one facet: each writes the
     correction it alone would need, and ``apply_facet_pushes`` applies their mean to each node.
-    Only the listed vertices are tested (those that can reach the film within the chunk).
+    Only the listed vertices are tested (those that can reach the film within the chunk). The counting pass keeps
+    each contact's geometry (``vertex_geometry``); the pushing pass that follows, on the same positions, reads it
+    back in the same order instead of querying the film again.
     """
     slot = wp.tid()
     if slot >= active_count[0]:
@@ -626,6 +635,15 @@ def body_vertex_facet_contact(
     b = vertex_body[k]
     p0 = body_pivot0[b]
     x = body_pivot[b] + body_rotation[b] * (vertex_pos0[k] - p0)
+    if count_only == 0 and keep_geometry != 0 and vertex_hits[slot] <= VERTEX_HITS_MAX:
+        vb_kept = body_point_velocity(x, body_pivot[b], body_velocity[b], body_omega[b])
+        for h in range(vertex_hits[slot]):
+            g = vertex_geometry[slot, 2 * h]
+            q = vertex_geometry[slot, 2 * h + 1]
+            push_point(facet_nodes[wp.int32(q[3])], wp.vec3d(g[0], g[1], g[2]), wp.vec3d(q[0], q[1], q[2]), g[3], vb_kept, body_friction[b], b,
+                       relaxation, 0, node_mass, node_dof_locked, node_vel, node_push, node_push_dv, node_push_count, node_contact_body)  # fmt: skip
+        return
+    hits = wp.int32(0)
     xp = body_pivot_prev[b] + body_rotation_prev[b] * (vertex_pos0[k] - p0)
     n_vertex = body_rotation[b] * vertex_normal0[k]
     closed = body_watertight_reach[b] > wp.float64(0.0)
@@ -697,8 +715,15 @@ def body_vertex_facet_contact(
             push = d * (-wp.float64(1.0) / dist)
         if pen <= zero:
             continue
+        if count_only != 0:
+            if hits < VERTEX_HITS_MAX:
+                vertex_geometry[slot, 2 * hits] = wp.vec4d(w[0], w[1], w[2], pen)
+                vertex_geometry[slot, 2 * hits + 1] = wp.vec4d(push[0], push[1], push[2], wp.float64(f))
+            hits = wp.min(hits + 1, VERTEX_HITS_MAX + 1)
         push_point(tri, w, push, pen, vb, body_friction[b], b, relaxation, count_only, node_mass, node_dof_locked, node_vel, node_push,
                    node_push_dv, node_push_count, node_contact_body)  # fmt: skip
+    if count_only != 0:
+        vertex_hits[slot] = hits
 
 
 @wp.kernel

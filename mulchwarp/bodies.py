@@ -498,6 +498,8 @@ class BodyContact:
             self._box_corners.append(np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)]))
         self._active = None  # candidate lists, made by prepare()
         self._sample_geometry = None  # bond_body_contact's counting-pass geometry per bond slot and (body, sample)
+        self._vertex_hits = self._vertex_geometry = None  # body_vertex_facet_contact's, per vertex slot
+        self.keep_vertex_geometry = True  # False: the pushing pass queries the film again (the same bits, slower; for the tests)
         # what the last query of each closed mesh showed per node / bond sample (kernels.contact.memo_clear): facts of the
         # meshes' geometry, valid for any state, so they need no reset
         self._node_memo = wp.full((max(model.node_count, 1), max(self.bodies.count, 1)), wp.vec4d(0.0, 0.0, 0.0, -1.0), dtype=wp.vec4d,
@@ -631,6 +633,11 @@ class BodyContact:
         self._set_active("facets", facets)
         if self.thin_tools:
             self._set_active("vertices", np.sort(np.concatenate(vertices)) if vertices else np.zeros(0, dtype=np.int64))
+            slots = self._launch_dim("vertices")  # the counting pass's contacts per vertex slot, for the pushing pass
+            if self._vertex_geometry is None or self._vertex_geometry.shape[0] != slots:
+                self._vertex_hits = wp.zeros(slots, dtype=wp.int32, device=model.device)
+                self._vertex_geometry = wp.zeros((slots, 2 * int(kernels.contact.VERTEX_HITS_MAX)), dtype=wp.vec4d, device=model.device)
+                self.graph_version += 1
 
     def _list_vertices(self, k: int, film_points: np.ndarray, pivot, rot, reach_m: float, out: list) -> None:
         """Append to ``out`` body k's sharp vertices (and crease points) within ``reach_m`` of the box around
@@ -741,7 +748,8 @@ class BodyContact:
                         int(self.facet_cull), self._film_mesh.id, self._vertex_pos0, self._vertex_normal0, self._vertex_body, bs.watertight_reach, bs.pivot0,
                         bs.friction, wp.float64(dt), control.body_velocity, control.body_omega, state.body_pivot, state.body_rotation,
                         state.body_pivot_prev, state.body_rotation_prev, state.bond_broken_step, state.node_pos, state.node_vel],
-                outputs=[self._push, self._push_dv, self._push_count, state.node_contact_body, *self._active["vertices"]],
+                outputs=[self._push, self._push_dv, self._push_count, state.node_contact_body, *self._active["vertices"], self._vertex_hits,
+                         self._vertex_geometry, int(self.keep_vertex_geometry)],
                 device=model.device,
             )  # fmt: skip
         if self.has_sphere:

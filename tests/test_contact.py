@@ -258,6 +258,36 @@ def test_a_box_edge_cannot_cut_into_a_facet_between_the_test_points():
     assert drop[2] < -0.9e-3 and state.node_pos.numpy()[:, 2].mean() < -0.5e-3  # the film was carried along (it tilts)
 
 
+def test_the_pushing_pass_reads_the_counting_pass_vertex_contacts_bit_for_bit():
+    """The counting pass of the sharp-vertex test keeps each contact's geometry and the pushing pass reads it back
+    instead of querying the film again: a box's edge driven down onto the middle of a coarse facet pair (its crease
+    points press on the facets' interiors) gives bit-identical nodes and edge force with the pushing pass querying
+    again (keep_vertex_geometry False). Without the vertex test the film ends elsewhere: the contacts acted."""
+    import trimesh
+
+    film = mw.rectangle_film(0.004, 0.004, 4e-3)  # 4 nodes, 2 facets
+    out = []
+    for keep, vertices in ((True, True), (False, True), (True, False)):
+        b = mw.ModelBuilder(film, mw.FilmMaterial(), mw.ElasticBond(43.3, compression=True))
+        r = b.material.node_radius_m
+        ridge = trimesh.creation.box(extents=(2e-3, 12e-3, 2e-3))
+        ridge.apply_transform(trimesh.transformations.rotation_matrix(np.radians(45.0), (0.0, 1.0, 0.0)))
+        ridge.apply_translation((1.0e-3, 2e-3, 2 * r - ridge.vertices[:, 2].min()))
+        b.add_body("ridge", mesh_shape(ridge), Motion(velocity_m_s=(0.01, 0.0, -0.05), pivot_m=tuple(ridge.vertices.mean(axis=0))), friction=0.3)
+        model = b.finalize("cpu")
+        solver, state, control = mw.Solver(model), model.state(), model.control()
+        contact = solver.constraints[0]
+        contact.keep_vertex_geometry = keep
+        contact.thin_tools = vertices  # False: no sharp-vertex test at all
+        dt = 0.5 * solver.stable_dt_s
+        solver.advance(state, control, dt, math.ceil(0.5e-3 / 0.05 / dt))  # 0.5 mm down
+        out.append((state.node_pos.numpy().copy(), state.node_vel.numpy().copy(), solver.measure(state, control).body_force_N["ridge"].copy()))
+    for a, c in zip(out[0], out[1]):
+        np.testing.assert_array_equal(a, c)
+    assert np.abs(out[0][0] - out[2][0]).max() > 1e-6  # the crease points' contacts moved the film
+    assert out[0][2][2] > 0.0  # and it pushed back
+
+
 def test_the_vertex_facet_cull_changes_no_push():
     """The vertex-facet test skips a candidate facet whose box is farther than it could act from (before the closest
     point): a ridge pressed into a clamped film while sliding gives bit-identical nodes with and without the skip.
