@@ -53,9 +53,10 @@ MAX_STEPS = 1e9  # more steps than this: refused unless force=True
 NS_PER_NODE_STEP_CPU = 57.0  # a film node's bonds, gravity, integration and share of the rows' measures, per step or film sub-step
 NS_PER_NODE_AIR_STEP_CPU = 40.0  # its air drag, per step or film sub-step
 NS_PER_NODE_SHAPE_STEP_CPU = 40.0  # its contacts with spheres and planes (a probe, a needle), per step
-NS_PER_NODE_MESH_STEP_CPU = 300.0  # ... or, where a tool is a mesh or a box, with them all, per step and (with a
+NS_PER_NODE_MESH_STEP_CPU = 180.0  # ... or, where a tool is a mesh or a box, with them all, per step and (with a
 # sharp tool: box edges, a blade) per (1 + Jacobi passes) / 2 of the contacts (BodyContact.iterations); 450 until
-# round 2 session 23, when a node stopped testing the walls and floor it is far from (refitted to the pickup and pull-out)
+# round 2 session 23, when a node stopped testing the walls and floor it is far from and the sharp vertices' pushing
+# pass stopped querying the film again (refitted to the pickup and the pull-out)
 NS_PER_PARTICLE_STEP_CPU = 500.0  # a free soil particle's pairs and integration, per step (the pairs split over two threads)
 NS_PER_PARTICLE_BODY_STEP_CPU = 200.0  # a soil particle's contacts with the tools and walls, per step
 NS_PER_PARTICLE_FILM_STEP_CPU = 170.0  # ... and with the film, per step (one film sub-step: every particle looks)
