@@ -225,22 +225,28 @@ def test_a_sphere_cannot_pass_into_a_facet(radius_m):
     assert state.node_pos.numpy()[:, 2].max() < -0.5e-3
 
 
+def _ridge(length_m: float, x_m: float, y_m: float, height_m: float):
+    """A 2 mm box of ``length_m`` along y turned 45 degrees about y: an edge along y pointing down, moved to
+    x_m, y_m with its lowest edge at ``height_m`` (a trimesh)."""
+    import trimesh
+
+    ridge = trimesh.creation.box(extents=(2e-3, length_m, 2e-3))
+    ridge.apply_transform(trimesh.transformations.rotation_matrix(np.radians(45.0), (0.0, 1.0, 0.0)))
+    ridge.apply_translation((x_m, y_m, height_m - ridge.vertices[:, 2].min()))
+    return ridge
+
+
 def test_a_box_edge_cannot_cut_into_a_facet_between_the_test_points():
     """A box's edge (a ridge along y, 45 degrees each side) driven down onto the middle of a free 4 mm facet pair, away
     from its nodes and its corners: the edge carries the film along and stays a contact radius from every facet along
     its whole length. With its corner vertices and the bonds' 5 test points alone the edge came within 0.04 r of a
     facet's mid-surface at the first check (96 % of the way through the film's half-thickness, between two test
     points), as the slot's edge did in the pull-out."""
-    import trimesh
-
     film = mw.rectangle_film(0.004, 0.004, 4e-3)  # 4 nodes, 2 facets
     b = mw.ModelBuilder(film, mw.FilmMaterial(), mw.ElasticBond(43.3, compression=True))
     r = b.material.node_radius_m
-    ridge = trimesh.creation.box(extents=(2e-3, 12e-3, 2e-3))
-    ridge.apply_transform(trimesh.transformations.rotation_matrix(np.radians(45.0), (0.0, 1.0, 0.0)))
-    low = ridge.vertices[:, 2].min()
     x_ridge = 1.0e-3  # half way between the bonds' test points at 4/6 and 8/6 mm
-    ridge.apply_translation((x_ridge, 2e-3, 2 * r - low))
+    ridge = _ridge(12e-3, x_ridge, 2e-3, 2 * r)
     pivot = tuple(ridge.vertices.mean(axis=0))
     b.add_body("ridge", mesh_shape(ridge), Motion(velocity_m_s=(0.0, 0.0, -0.05), pivot_m=pivot), friction=0.0)
     model = b.finalize("cpu")
@@ -263,16 +269,12 @@ def test_the_pushing_pass_reads_the_counting_pass_vertex_contacts_bit_for_bit():
     instead of querying the film again: a box's edge driven down onto the middle of a coarse facet pair (its crease
     points press on the facets' interiors) gives bit-identical nodes and edge force with the pushing pass querying
     again (keep_vertex_geometry False). Without the vertex test the film ends elsewhere: the contacts acted."""
-    import trimesh
-
     film = mw.rectangle_film(0.004, 0.004, 4e-3)  # 4 nodes, 2 facets
     out = []
     for keep, vertices in ((True, True), (False, True), (True, False)):
         b = mw.ModelBuilder(film, mw.FilmMaterial(), mw.ElasticBond(43.3, compression=True))
         r = b.material.node_radius_m
-        ridge = trimesh.creation.box(extents=(2e-3, 12e-3, 2e-3))
-        ridge.apply_transform(trimesh.transformations.rotation_matrix(np.radians(45.0), (0.0, 1.0, 0.0)))
-        ridge.apply_translation((1.0e-3, 2e-3, 2 * r - ridge.vertices[:, 2].min()))
+        ridge = _ridge(12e-3, 1.0e-3, 2e-3, 2 * r)
         b.add_body("ridge", mesh_shape(ridge), Motion(velocity_m_s=(0.01, 0.0, -0.05), pivot_m=tuple(ridge.vertices.mean(axis=0))), friction=0.3)
         model = b.finalize("cpu")
         solver, state, control = mw.Solver(model), model.state(), model.control()
@@ -292,8 +294,6 @@ def test_the_vertex_facet_cull_changes_no_push():
     """The vertex-facet test skips a candidate facet whose box is farther than it could act from (before the closest
     point): a ridge pressed into a clamped film while sliding gives bit-identical nodes with and without the skip.
     Broken on purpose (the skip at half a contact radius), the film is pushed later and this test fails."""
-    import trimesh
-
     film = mw.rectangle_film(0.008, 0.008, 1e-3)
     x0 = film.node_pos_m
     edge = np.flatnonzero((x0[:, 0] < 1e-9) | (x0[:, 0] > 0.008 - 1e-9) | (x0[:, 1] < 1e-9) | (x0[:, 1] > 0.008 - 1e-9))
@@ -301,9 +301,7 @@ def test_the_vertex_facet_cull_changes_no_push():
     for cull in (True, False):
         b = mw.ModelBuilder(film, mw.FilmMaterial(), mw.ElasticBond(43.3, compression=True))
         r = b.material.node_radius_m
-        ridge = trimesh.creation.box(extents=(2e-3, 4e-3, 2e-3))
-        ridge.apply_transform(trimesh.transformations.rotation_matrix(np.radians(45.0), (0.0, 1.0, 0.0)))
-        ridge.apply_translation((3.3e-3, 4e-3, 2 * r - ridge.vertices[:, 2].min()))
+        ridge = _ridge(4e-3, 3.3e-3, 4e-3, 2 * r)
         b.add_body("ridge", mesh_shape(ridge), Motion(velocity_m_s=(0.02, 0.0, -0.05), pivot_m=tuple(ridge.vertices.mean(axis=0))), friction=0.3)
         b.add_clamp("edge", edge)
         model = b.finalize("cpu")
