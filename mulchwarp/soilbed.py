@@ -296,6 +296,43 @@ def settle(model, solver, state, control, spec: BedSpec, progress=None, what: st
             "kinetic_ratio": ratio, "settled": bool(ratio < spec.settle_energy_ratio), "dt_s": dt}  # fmt: skip
 
 
+class PrepProgress:
+    """A scene preparation's progress (settling a bed or a burial, relaxing a film), as lines through ``log``: one at
+    most every ``every_s`` seconds of wall time, then :meth:`done`. It works as :func:`settle`'s ``progress``.
+
+    A line gives the simulated time against its cap, the kinetic energy against the settled level (settling stops
+    below it) and the wall time the rest of the cap would take at the rate so far: an upper bound, as the settling
+    stops once the energy is low."""
+
+    def __init__(self, what: str, log=print, settled_ratio: float | None = None, every_s: float = 15.0, clock=time.perf_counter):
+        self.what, self.log, self.settled_ratio, self.every_s, self.clock = what, log, settled_ratio, float(every_s), clock
+        self.start = self.last = clock()
+
+    def __call__(self, what: str, t_s: float, t_max_s: float, ratio: float) -> None:
+        now = self.clock()
+        if now - self.last < self.every_s or t_s <= 0.0:
+            return
+        self.last = now
+        from .observers import duration_text
+
+        wall = now - self.start
+        energy = f"kinetic energy {ratio / self.settled_ratio:.3g} x the settled level" if self.settled_ratio else f"kinetic energy / (m g r) {ratio:.3g}"
+        left = max(0.0, t_max_s - t_s) * wall / t_s
+        self.log(f"{self.what}: {t_s * 1e3:.0f} of at most {t_max_s * 1e3:.0f} ms simulated in {duration_text(wall)}; {energy}; "
+                 f"at most {duration_text(left)} more")  # fmt: skip
+
+    def done(self, detail: str = "") -> None:
+        """The closing line: the preparation's wall time (and ``detail``)."""
+        from .observers import duration_text
+
+        self.log(f"{self.what}: done in {duration_text(self.clock() - self.start)}" + (f" ({detail})" if detail else ""))
+
+
+def settle_detail(info: dict) -> str:
+    """What :func:`settle` did, for a closing line: the simulated time and whether it came to rest."""
+    return f"{info['settle_time_s'] * 1e3:.0f} ms simulated, {'settled' if info['settled'] else 'not settled: the time cap came first'}"
+
+
 def print_progress(what: str, t_s: float, t_max_s: float, ratio: float) -> None:
     """A progress line (works when output is not a terminal)."""
     import sys
@@ -329,6 +366,15 @@ def pour_bed(spec: BedSpec | None = None, device=None, progress=None, threads: i
     stats.update(info)
     stats["max_overlap_ratio"] = float(solver.measure(state, control).soil["max_pair_overlap_ratio"])
     return SoilBed(x, radii, spec, stats)
+
+
+def pour_bed_saying(spec: BedSpec, what: str, log=print, device=None, threads: int = 0) -> SoilBed:
+    """:func:`pour_bed` with its progress said through ``log`` (:class:`PrepProgress`: a line every 15 s of wall time,
+    and the closing one), as the protocols pour their beds."""
+    progress = PrepProgress(what, log, spec.settle_energy_ratio)
+    bed = pour_bed(spec, device=device, progress=progress, threads=threads)
+    progress.done(settle_detail(bed.stats))
+    return bed
 
 
 # -- prepared scenes (a bed with a film or a tube in it, settled once and cached) -------------------------
@@ -404,8 +450,10 @@ def settle_and_keep(path, model, solver, spec: BedSpec, what: str, log=print, me
 
     state, control = model.state(), model.control()
     log(f"{what} ({model.soil.count} particles, {model.node_count} nodes); kept for reruns in {path.parent}")
+    progress = PrepProgress(what, log, spec.settle_energy_ratio)
     with preparing(solver, 0.3, 0.3):
-        info = settle(model, solver, state, control, spec, progress=None, what=what)
+        info = settle(model, solver, state, control, spec, progress=progress, what=what)
+    progress.done(settle_detail(info))
     if measure:  # a bed in spec's box [0, L] x [0, W]
         x = state.soil_pos.numpy()
         free = ~model.soil.soil.fixed

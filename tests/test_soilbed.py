@@ -7,13 +7,22 @@ import pytest
 
 from mulchwarp import InputError, ModelBuilder, Solver
 from mulchwarp.soil import ContactPair
-from mulchwarp.soilbed import BedSpec, box_walls, load_bed, porosity, pour_bed
+from mulchwarp.soilbed import BedSpec, PrepProgress, box_walls, load_bed, porosity, pour_bed, settle_detail
 
 
 @pytest.fixture(scope="module")
-def frictional_bed():
+def frictional_pour():
+    """(bed, its progress lines): a line at every check of the settling (every_s 0)."""
     pair = ContactPair(restitution=0.5, friction=0.5, rolling_friction=0.1)
-    return pour_bed(BedSpec(length_m=0.04, width_m=0.04, depth_m=0.02, radius_spread=0.0, soil_soil=pair, soil_body=pair), device="cpu")
+    spec = BedSpec(length_m=0.04, width_m=0.04, depth_m=0.02, radius_spread=0.0, soil_soil=pair, soil_body=pair)
+    lines = []
+    bed = pour_bed(spec, device="cpu", progress=PrepProgress("bed", lines.append, spec.settle_energy_ratio, every_s=0.0))
+    return bed, lines
+
+
+@pytest.fixture(scope="module")
+def frictional_bed(frictional_pour):
+    return frictional_pour[0]
 
 
 def test_a_poured_monodisperse_frictional_bed_is_a_random_loose_packing(frictional_bed):
@@ -30,6 +39,40 @@ def test_less_friction_packs_denser():
     pair = ContactPair(restitution=0.5, friction=0.1, rolling_friction=0.0)
     bed = pour_bed(BedSpec(length_m=0.04, width_m=0.04, depth_m=0.02, radius_spread=0.0, soil_soil=pair, soil_body=pair), device="cpu")
     assert bed.stats["porosity"] < 0.41  # towards random close packing (0.36)
+
+
+def test_a_preparation_says_its_progress_every_so_often_with_an_upper_bound_on_the_rest():
+    now = [100.0]
+    lines = []
+    p = PrepProgress("pickup: pouring the bin", lines.append, settled_ratio=1e-4, every_s=15.0, clock=lambda: now[0])
+    for t_wall, t_sim, ratio in [(5.0, 0.02, 5e-2), (16.0, 0.1, 2e-3), (20.0, 0.12, 1e-3), (32.0, 0.15, 3e-4)]:
+        now[0] = 100.0 + t_wall
+        p("pickup: pouring the bin", t_sim, 0.3, ratio)
+    assert lines == [
+        # 16 s for 100 of 300 ms: the other 200 ms take 32 s at that rate; the energy is 2e-3 / 1e-4 of the settled level
+        "pickup: pouring the bin: 100 of at most 300 ms simulated in 16 s; kinetic energy 20 x the settled level; at most 32 s more",
+        "pickup: pouring the bin: 150 of at most 300 ms simulated in 32 s; kinetic energy 3 x the settled level; at most 32 s more",
+    ]
+    now[0] = 100.0 + 250.0
+    p.done("190 ms simulated, settled")
+    assert lines[-1] == "pickup: pouring the bin: done in 4 min (190 ms simulated, settled)"
+    assert settle_detail({"settle_time_s": 0.19, "settled": False}) == "190 ms simulated, not settled: the time cap came first"
+
+
+def test_a_pour_reports_each_check_of_its_settling_until_the_bed_is_at_rest(frictional_pour):
+    import re
+
+    frictional_bed, lines = frictional_pour
+    found = [re.match(r"bed: (\d+) of at most (\d+) ms simulated in .*; kinetic energy (\S+) x the settled level; at most .* more$", line)
+             for line in lines]  # fmt: skip
+    assert found and all(found), lines[:3]
+    sim_ms = [int(m.group(1)) for m in found]
+    assert all(int(m.group(2)) == round(frictional_bed.spec.settle_time_s * 1e3) for m in found)
+    assert sim_ms == sorted(sim_ms) and len(set(sim_ms)) == len(sim_ms)
+    assert sim_ms[-1] == pytest.approx(frictional_bed.stats["settle_time_s"] * 1e3, abs=0.5)
+    # the bed stopped at its first check below the settled level: every earlier check was above it
+    levels = [float(m.group(3)) for m in found]
+    assert levels[-1] < 1.0 and all(v >= 1.0 for v in levels[:-1] if v)
 
 
 def test_porosity_of_a_known_packing():

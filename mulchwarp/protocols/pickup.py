@@ -382,24 +382,31 @@ def _check_room(cfg: PickupConfig, g: dict, placed: list, motion: Motion, z_surf
                                  f"{g['bin_width_m'] * 1e3:g} mm): make bin_length_m / bin_width_m larger or the film or tool smaller")  # fmt: skip
 
 
-def _relax_film(model, solver, state, control, steps: int = 20_000) -> None:
+def _relax_film(model, solver, state, control, steps: int = 20_000, log=print) -> None:
     """Damped steps (Cundall 0.7 on film and soil) until the film's kinetic energy is tiny, at most ``steps``; the
     film in one step per step of the soil whatever the run's ``film_substeps`` (the kept state does not depend on it;
-    :func:`mulchwarp.soilbed.preparing`)."""
-    from ..soilbed import preparing
+    :func:`mulchwarp.soilbed.preparing`). Its progress goes through ``log`` (:class:`mulchwarp.soilbed.PrepProgress`)."""
+    from ..soilbed import PrepProgress, preparing
 
+    what = "pickup: relaxing the film at its own mass"
+    log(f"{what} (at most {steps:,} steps)")
     dt = 0.9 * model.stable_time_step()
     scale = model.total_mass_kg * 1e-6  # kinetic energy of the film moving at 1 mm/s
+    progress = PrepProgress(what, log, settled_ratio=0.5)
+    chunks = max(1, steps // 1000)
     with preparing(solver, 0.7, 0.3):
-        for _ in range(max(1, steps // 1000)):
+        for _ in range(chunks):
             solver.advance(state, control, dt, 1000)
-            if solver.measure(state, control).kinetic_energy_J < 0.5 * scale:
+            ratio = solver.measure(state, control).kinetic_energy_J / scale
+            progress(what, state.time_s, chunks * 1000 * dt, ratio)
+            if ratio < 0.5:
                 break
+    progress.done(f"{state.time_s * 1e3:.1f} ms simulated, " + ("at rest" if ratio < 0.5 else "still moving: the step cap came first"))
 
 
 def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
     cfg = config or PickupConfig()
-    from ..soilbed import BedSpec, cache_dir, load_bed, load_prepared, pour_bed, settle_and_keep
+    from ..soilbed import BedSpec, cache_dir, load_bed, load_prepared, pour_bed_saying, settle_and_keep
     from ..solver import Solver
 
     g = cfg.geometry()
@@ -411,8 +418,9 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
         base = load_bed(bed_path)
     else:
         log(f"pickup: pouring the bin ({g['bin_length_m'] * 1e3:.0f} x {g['bin_width_m'] * 1e3:.0f} x {g['soil_depth_m'] * 1e3:.0f} mm)")
-        base = pour_bed(BedSpec(g["bin_length_m"], g["bin_width_m"], g["soil_depth_m"], cfg.particle_radius_m, cfg.radius_spread, material,
-                                pair, cfg.body_pair(), seed=cfg.seed, settle_time_s=0.6), device=cfg.device, threads=cfg.threads)  # fmt: skip
+        base = pour_bed_saying(BedSpec(g["bin_length_m"], g["bin_width_m"], g["soil_depth_m"], cfg.particle_radius_m, cfg.radius_spread,
+                                       material, pair, cfg.body_pair(), seed=cfg.seed, settle_time_s=0.6),
+                               "pickup: pouring the bin", log, device=cfg.device, threads=cfg.threads)  # fmt: skip
         bed_path.parent.mkdir(parents=True, exist_ok=True)
         base.save(bed_path)
     film, builder, z_film = _scene(cfg, base, cfg.mass_scale)
@@ -450,7 +458,7 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
         settle_and_keep(twin_path, twin, twin_solver, spec, "pickup: laying the film and burying its edges", log)
         state, control, info = load_prepared(twin_path, model)
         # the film, 100 x lighter now, relaxes in this model (damped) before the clock starts
-        _relax_film(model, solver, state, control)
+        _relax_film(model, solver, state, control, log=log)
         from ..checkpoint import save_checkpoint
         from ..soilbed import reset_clock
 

@@ -104,14 +104,14 @@ class PulloutConfig(SoilFields, FilmRunConfig):
         return scene_key(self, skip, __file__)
 
 
-def _base_bed(cfg: PulloutConfig):
-    from ..soilbed import BedSpec, pour_bed
+def _base_bed(cfg: PulloutConfig, log=print):
+    from ..soilbed import BedSpec, pour_bed_saying
 
     material, pair, _ = cfg.soil_parts()
     length, width = cfg.bin_m
     spec = BedSpec(length, width, cfg.base_depth_m, cfg.particle_radius_m, cfg.radius_spread, material, pair, cfg.body_pair(), seed=cfg.seed,
                    settle_time_s=0.6)  # fmt: skip
-    return pour_bed(spec, device=cfg.device, progress=None, threads=cfg.threads)
+    return pour_bed_saying(spec, "pullout: pouring the base bed", log, device=cfg.device, threads=cfg.threads)
 
 
 def _scene(cfg: PulloutConfig, base_positions, base_radii):
@@ -199,7 +199,7 @@ def build(config: PulloutConfig | None = None, log=print) -> PulloutSetup:
         base = load_bed(bed_path)
     else:
         log(f"pullout: pouring the base bed ({cfg.bin_m[0] * 1e3:.0f} x {cfg.bin_m[1] * 1e3:.0f} x {cfg.base_depth_m * 1e3:.0f} mm)")
-        base = _base_bed(cfg)
+        base = _base_bed(cfg, log)
         bed_path.parent.mkdir(parents=True, exist_ok=True)
         base.save(bed_path)
     film, builder, z_film, pull_nodes = _scene(cfg, base.positions_m, base.radii_m)

@@ -94,7 +94,7 @@ def _fill(cfg: ReposeConfig):
     return pos, radii
 
 
-def build(config: ReposeConfig | None = None) -> ProtocolSetup:
+def build(config: ReposeConfig | None = None, log=print) -> ProtocolSetup:
     cfg = config or ReposeConfig()
     from ..model import ModelBuilder
     from ..soil import Soil
@@ -127,7 +127,7 @@ def build(config: ReposeConfig | None = None) -> ProtocolSetup:
     solver = Solver(model, gravity_m_s2=(0.0, 0.0, -cfg.gravity_m_s2), threads=cfg.threads)
     dt = cfg.dt_s if cfg.dt_s is not None else cfg.dt_safety * solver.stable_dt_s
     model.check_time_step(dt)
-    state, control = _settled_fill(cfg, model, solver, dt)
+    state, control = _settled_fill(cfg, model, solver, dt, log)
     speed = cfg.lift_speed_m_s * cfg.speedup
     rows_per_s = cfg.frames / (height / speed + cfg.settle_time_s)
     # the heap stands no higher than the settled fill: the tube clears it by the time its bottom is 0.5 mm above the
@@ -168,7 +168,7 @@ def build(config: ReposeConfig | None = None) -> ProtocolSetup:
     return setup
 
 
-def _settled_fill(cfg, model, solver, dt):
+def _settled_fill(cfg, model, solver, dt, log=print):
     """The fill settled in the standing tube (clock reset to 0), cached under a hash of the inputs."""
     from ..soilbed import BedSpec, cache_dir, load_prepared, scene_key, settle_and_keep
 
@@ -180,7 +180,7 @@ def _settled_fill(cfg, model, solver, dt):
     material, pair, _ = cfg.soil_parts()
     spec = BedSpec(cfg.cylinder_diameter_m, cfg.cylinder_diameter_m, cfg.fill_height_m, cfg.particle_radius_m, cfg.radius_spread,
                    material, pair, cfg.body_pair(), settle_time_s=0.6)  # fmt: skip
-    state, control, _ = settle_and_keep(path, model, solver, spec, "repose: filling the tube", log=lambda *a: None, measure=False)
+    state, control, _ = settle_and_keep(path, model, solver, spec, "repose: filling the tube", log, measure=False)
     return state, control
 
 
