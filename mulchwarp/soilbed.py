@@ -300,26 +300,26 @@ class PrepProgress:
     """A scene preparation's progress (settling a bed or a burial, relaxing a film), as lines through ``log``: one at
     most every ``every_s`` seconds of wall time, then :meth:`done`. It works as :func:`settle`'s ``progress``.
 
-    A line gives the simulated time against its cap, the kinetic energy against the settled level (settling stops
-    below it) and the wall time the rest of the cap would take at the rate so far: an upper bound, as the settling
-    stops once the energy is low."""
+    A line gives the simulated time against its cap (the last chunk may pass it), the kinetic energy against the
+    settled level (settling stops below it) and the wall time to the cap at the rate since the last line (a settling
+    bed steps slower as its contacts grow): where it stops sooner, as it does once the energy is low, it ends sooner."""
 
     def __init__(self, what: str, log=print, settled_ratio: float | None = None, every_s: float = 15.0, clock=time.perf_counter):
         self.what, self.log, self.settled_ratio, self.every_s, self.clock = what, log, settled_ratio, float(every_s), clock
         self.start = self.last = clock()
+        self.last_t_s = 0.0
 
     def __call__(self, what: str, t_s: float, t_max_s: float, ratio: float) -> None:
         now = self.clock()
-        if now - self.last < self.every_s or t_s <= 0.0:
+        if now - self.last < self.every_s or t_s <= self.last_t_s:
             return
-        self.last = now
         from .observers import duration_text
 
-        wall = now - self.start
+        left = max(0.0, t_max_s - t_s) * (now - self.last) / (t_s - self.last_t_s)
+        self.last, self.last_t_s = now, t_s
         energy = f"kinetic energy {ratio / self.settled_ratio:.3g} x the settled level" if self.settled_ratio else f"kinetic energy / (m g r) {ratio:.3g}"
-        left = max(0.0, t_max_s - t_s) * wall / t_s
-        self.log(f"{self.what}: {t_s * 1e3:.0f} of at most {t_max_s * 1e3:.0f} ms simulated in {duration_text(wall)}; {energy}; "
-                 f"at most {duration_text(left)} more")  # fmt: skip
+        rest = f"at this rate the cap comes in {duration_text(left)}" if t_s < t_max_s else "the cap is reached"
+        self.log(f"{self.what}: {t_s * 1e3:.0f} ms simulated (cap {t_max_s * 1e3:.0f} ms) in {duration_text(now - self.start)}; {energy}; {rest}")
 
     def done(self, detail: str = "") -> None:
         """The closing line: the preparation's wall time (and ``detail``)."""

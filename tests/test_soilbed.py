@@ -45,13 +45,15 @@ def test_a_preparation_says_its_progress_every_so_often_with_an_upper_bound_on_t
     now = [100.0]
     lines = []
     p = PrepProgress("pickup: pouring the bin", lines.append, settled_ratio=1e-4, every_s=15.0, clock=lambda: now[0])
-    for t_wall, t_sim, ratio in [(5.0, 0.02, 5e-2), (16.0, 0.1, 2e-3), (20.0, 0.12, 1e-3), (32.0, 0.15, 3e-4)]:
+    for t_wall, t_sim, ratio in [(5.0, 0.02, 5e-2), (16.0, 0.1, 2e-3), (20.0, 0.12, 1e-3), (32.0, 0.15, 3e-4), (60.0, 0.305, 2e-4)]:
         now[0] = 100.0 + t_wall
         p("pickup: pouring the bin", t_sim, 0.3, ratio)
     assert lines == [
         # 16 s for 100 of 300 ms: the other 200 ms take 32 s at that rate; the energy is 2e-3 / 1e-4 of the settled level
-        "pickup: pouring the bin: 100 of at most 300 ms simulated in 16 s; kinetic energy 20 x the settled level; at most 32 s more",
-        "pickup: pouring the bin: 150 of at most 300 ms simulated in 32 s; kinetic energy 3 x the settled level; at most 32 s more",
+        "pickup: pouring the bin: 100 ms simulated (cap 300 ms) in 16 s; kinetic energy 20 x the settled level; at this rate the cap comes in 32 s",
+        # since that line: 50 ms in 16 s, so the other 150 ms take 48 s
+        "pickup: pouring the bin: 150 ms simulated (cap 300 ms) in 32 s; kinetic energy 3 x the settled level; at this rate the cap comes in 48 s",
+        "pickup: pouring the bin: 305 ms simulated (cap 300 ms) in 60 s; kinetic energy 2 x the settled level; the cap is reached",
     ]
     now[0] = 100.0 + 250.0
     p.done("190 ms simulated, settled")
@@ -63,7 +65,7 @@ def test_a_pour_reports_each_check_of_its_settling_until_the_bed_is_at_rest(fric
     import re
 
     frictional_bed, lines = frictional_pour
-    found = [re.match(r"bed: (\d+) of at most (\d+) ms simulated in .*; kinetic energy (\S+) x the settled level; at most .* more$", line)
+    found = [re.match(r"bed: (\d+) ms simulated \(cap (\d+) ms\) in .*; kinetic energy (\S+) x the settled level; (at this rate the cap comes in .*|the cap is reached)$", line)
              for line in lines]  # fmt: skip
     assert found and all(found), lines[:3]
     sim_ms = [int(m.group(1)) for m in found]
