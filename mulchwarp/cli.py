@@ -1,4 +1,5 @@
-"""The ``mulchwarp`` command: one subcommand per registered protocol, plus ``resume``, ``inspect``, ``replot``, ``export``.
+"""The ``mulchwarp`` command: one subcommand per registered protocol, plus ``resume``, ``inspect``, ``replot``, ``export``,
+``sweep``, ``fit`` and ``cache``.
 
 Inputs on the command line are in mm, mm/min and MPa; they are converted to SI
 at the edge (:mod:`mulchwarp.cliargs`) and nothing inside the model sees another unit.
@@ -50,6 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="fit folder (default: runs/fit-<spec name>)")
     p.add_argument("--reference", metavar="CSV", help="measured curve (overrides the spec's reference)")
     _dask_arguments(p)
+    p = sub.add_parser("cache", help="list or prune the prepared soil scenes kept for reruns (MULCHWARP_CACHE_DIR)")
+    p.add_argument("--unused-days", type=float, metavar="N", help="remove the prepared scenes not used for N days (N > 0)")
+    p.add_argument("--clear", action="store_true", help="remove all of them (each is made again when a run needs it)")
     p = sub.add_parser("export", help="export a run folder for other viewers (VTK time series for ParaView)")
     p.add_argument("path", help="a run folder with a USD file")
     p.add_argument("--format", choices=["vtk"], default="vtk", help="vtk: a .pvd collection of .vtu frames (default)")
@@ -75,6 +79,8 @@ def main(argv=None) -> int:
         return _guarded(args.command, lambda: _resume(args), verbose)
     if args.command == "export":
         return _guarded(args.command, lambda: _export(args), verbose)
+    if args.command == "cache":
+        return _guarded(args.command, lambda: _cache(args), verbose)
     if args.command == "sweep":
         return _guarded(args.command, lambda: _sweep(args), verbose)
     if args.command == "fit":
@@ -85,6 +91,24 @@ def main(argv=None) -> int:
 def protocol_main(command: str, args) -> int:
     """Run protocol ``command`` from parsed args; errors become messages and exit codes."""
     return _guarded(command, lambda: run_protocol_command(command, args), verbose=getattr(args, "verbose", False))
+
+
+def _cache(args) -> int:
+    from . import scenecache
+    from .soilbed import cache_dir
+
+    folder = cache_dir()
+    found = scenecache.entries(folder)
+    if args.clear and args.unused_days is not None:
+        raise InputError("--clear removes every prepared scene: give it or --unused-days N, not both")
+    chosen = scenecache.select(found, unused_days=args.unused_days, clear=args.clear, name="--unused-days")
+    if args.clear or args.unused_days is not None:
+        freed = scenecache.remove(chosen)
+        why = "all" if args.clear else f"not used for {args.unused_days:g} days"
+        print(f"removed {len(chosen)} of {len(found)} files ({why}), {scenecache.size_text(freed)} freed")
+        found = scenecache.entries(folder)
+    print(scenecache.describe(found, folder))
+    return 0
 
 
 def _replot(path, animate: bool = False) -> int:

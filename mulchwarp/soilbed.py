@@ -219,6 +219,9 @@ def load_bed(path) -> SoilBed:
     from .jsonio import read_npz
 
     meta, arrays = read_npz(path, "soil bed file", "mulchwarp soil bed 1", "bed")
+    from .scenecache import mark_used
+
+    mark_used(path)  # a prepared bed in the cache folder: used now (mulchwarp cache --unused-days)
     try:
         pos, radii = arrays["positions_m"], arrays["radii_m"]
     except KeyError as exc:
@@ -417,13 +420,17 @@ def load_prepared(path, model):
     """(state, control, info) of a cached prepared scene, or None if there is none or it does not fit the model."""
     from .checkpoint import load_checkpoint_with_metadata
 
+    from .scenecache import mark_used
+
     path = Path(path)
     if not path.exists():
         return None
     try:
-        return load_checkpoint_with_metadata(path, model)
+        kept = load_checkpoint_with_metadata(path, model)
     except InputError:
         return None  # a stale or foreign file: prepare again
+    mark_used(path)  # used now (mulchwarp cache --unused-days)
+    return kept
 
 
 @contextlib.contextmanager

@@ -49,6 +49,12 @@ def test_preview_run_folder_and_mass_bookkeeping(depth_runs):
     assert 0.0 <= summary["torn_off_left_fraction"] <= summary["left_in_soil_fraction"]
     assert 0.0 <= summary["on_tool_fraction"] <= 1.0 and 0.0 <= summary["lifted_not_on_tool_fraction"] <= summary["lifted_fraction"]
     assert summary["mean_draft_N"] > 0  # the soil resists the tine
+    # the preparation keeps the bin and the run's burial; the heavy-film twin it settled on has served and is gone
+    from mulchwarp.scenecache import entries
+    from mulchwarp.soilbed import cache_dir
+
+    kinds = {e.kind for e in entries(cache_dir())}
+    assert {"pickup", "pickup_base"} <= kinds and "pickup_twin" not in kinds
 
 
 @pytest.mark.parametrize("depth", DEPTHS_MM)

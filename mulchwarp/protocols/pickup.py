@@ -457,6 +457,7 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
         twin_path = cache_dir() / f"pickup_twin_{key}.npz"
         settle_and_keep(twin_path, twin, twin_solver, spec, "pickup: laying the film and burying its edges", log)
         state, control, info = load_prepared(twin_path, model)
+        twin_path.unlink(missing_ok=True)  # it has served: the run's own prepared scene is kept below
         # the film, 100 x lighter now, relaxes in this model (damped) before the clock starts
         _relax_film(model, solver, state, control, log=log)
         from ..checkpoint import save_checkpoint
