@@ -456,7 +456,7 @@ def settle_and_keep(path, model, solver, spec: BedSpec, what: str, log=print, me
     from .checkpoint import save_checkpoint
 
     state, control = model.state(), model.control()
-    log(f"{what} ({model.soil.count} particles, {model.node_count} nodes); kept for reruns in {path.parent}")
+    log(f"{what} ({model.soil.count} particles, {model.node_count} nodes); the prepared scene is kept for reruns in {path.parent}")
     progress = PrepProgress(what, log, spec.settle_energy_ratio)
     with preparing(solver, 0.3, 0.3):
         info = settle(model, solver, state, control, spec, progress=progress, what=what)
