@@ -227,9 +227,10 @@ def run_trial(protocol_name: str, config: dict, folder: str, write_usd: bool = T
         cfg = config_from_dict(protocol.config_cls, config, source="sweep trial")
         if "threads" not in config and any(f.name == "threads" for f in dataclasses.fields(cfg)):
             cfg = dataclasses.replace(cfg, threads=1)  # a worker per core: two threads each would only contend
-        summary = _resumed(folder)  # a trial an earlier, killed sweep left half done goes on from its checkpoint
+        summary = _resumed(folder, _trial_log(folder))  # a trial an earlier, killed sweep left half done goes on from its checkpoint
         if summary is None:
-            summary = protocol.run(cfg, out_dir=folder, write_usd=write_usd, progress=False, overwrite=True, pictures=pictures)
+            summary = protocol.run(cfg, out_dir=folder, write_usd=write_usd, progress=False, overwrite=True, pictures=pictures,
+                                   log=_trial_log(folder))  # fmt: skip
         return {"status": summary["status"], "message": summary.get("message", ""), "summary": strict_json(summary),
                 "wall_s": time.perf_counter() - t0}  # fmt: skip
     except Exception as exc:  # noqa: BLE001 - a failed trial is a result, not the end of the sweep
@@ -237,7 +238,18 @@ def run_trial(protocol_name: str, config: dict, folder: str, write_usd: bool = T
                 "wall_s": time.perf_counter() - t0}  # fmt: skip
 
 
-def _resumed(folder: str) -> dict | None:
+def _trial_log(folder: str):
+    """Where a trial's build says what it does (a soil scene's preparation, :class:`mulchwarp.soilbed.PrepProgress`):
+    a line on the worker's output, led by the trial's folder name, as the trials of a sweep run side by side."""
+    name = Path(folder).name
+
+    def log(line: str) -> None:
+        print(f"[{name}] {line}", flush=True)
+
+    return log
+
+
+def _resumed(folder: str, log=print) -> dict | None:
     """The summary of ``folder``'s run resumed from its checkpoint (:mod:`mulchwarp.resume`); None when it has none or
     it cannot go on alike (e.g. the code changed since): the trial then runs again from its start."""
     from .protocols import resume
@@ -246,7 +258,7 @@ def _resumed(folder: str) -> dict | None:
     if not (Path(folder) / CHECKPOINT_NAME).is_file():
         return None
     try:
-        return resume(folder, progress=False)
+        return resume(folder, progress=False, log=log)
     except InputError as exc:
         log.info("trial %s runs again from its start: %s", folder, exc)
         return None

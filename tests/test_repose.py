@@ -113,3 +113,20 @@ def test_an_interrupted_repose_says_its_heap_is_not_finished(tmp_path, monkeypat
     monkeypatch.setattr(observers.CsvObserver, "on_row", write)
     whole = _angle(tmp_path, "whole")
     assert whole["heap_finished"] is True and "not finished" not in repose.format_summary(whole)
+
+
+def test_a_sweep_trials_preparation_lines_carry_its_folder_name(tmp_path, monkeypatch, capsys):
+    # a fresh cache: the trial fills its tube and says so, on its worker's output, led by its folder's name (trials of a
+    # sweep run side by side); the run itself stays quiet (progress=False)
+    import dataclasses
+
+    from mulchwarp.sweep import run_trial
+
+    monkeypatch.setenv("MULCHWARP_CACHE_DIR", str(tmp_path / "cache"))
+    cfg = dataclasses.asdict(repose.ReposeConfig(**SMALL))
+    r = run_trial("repose", cfg, str(tmp_path / "mu0.5_seed0"), write_usd=False, pictures=False)
+    assert r["status"] == "separated", r["message"]
+    lines = capsys.readouterr().out.splitlines()
+    assert lines and all(line.startswith("[mu0.5_seed0] repose: filling the tube") for line in lines), lines
+    assert lines[-1].startswith("[mu0.5_seed0] repose: filling the tube: done in ")
+
