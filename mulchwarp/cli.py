@@ -122,7 +122,10 @@ def _replot(path, animate: bool = False) -> int:
 def _resume(args) -> int:
     from .protocols import protocol_of_run, resume
 
-    summary = resume(args.path, progress=False if args.quiet else None, checkpoint_every_s=args.checkpoint_every_s, force=args.force)
+    from .soilbed import quiet_log
+
+    summary = resume(args.path, progress=False if args.quiet else None, checkpoint_every_s=args.checkpoint_every_s, force=args.force,
+                     log=quiet_log if args.quiet else print)  # fmt: skip
     return print_summary(protocol_of_run(summary["inputs"]), summary)
 
 
@@ -236,10 +239,13 @@ def run_protocol_command(command: str, args) -> int:
 
     protocol = get(command)
     cfg = config_from_args(protocol.config_cls, args)
+    from .soilbed import quiet_log
+
     progress = False if args.quiet else None
     summary = protocol.run(cfg, out_dir=args.out, reference=args.reference, write_usd=not args.no_usd, progress=progress,
                            overwrite=args.overwrite, force=args.force, animate=args.animate,
-                           checkpoint_every_s=getattr(args, "checkpoint_every_s", None), pictures=not args.no_pictures)  # fmt: skip
+                           checkpoint_every_s=getattr(args, "checkpoint_every_s", None), pictures=not args.no_pictures,
+                           log=quiet_log if args.quiet else print)  # fmt: skip
     return print_summary(protocol, summary)
 
 

@@ -303,11 +303,16 @@ class PrepProgress:
     """A scene preparation's progress (settling a bed or a burial, relaxing a film), as lines through ``log``: one at
     most every ``every_s`` seconds of wall time, then :meth:`done`. It works as :func:`settle`'s ``progress``.
 
-    A line gives the simulated time against its cap (the last chunk may pass it), the kinetic energy against the
+    ``every_s`` None: the log's ``progress_every_s`` where it has one (:func:`quiet_log`: none), else
+    :attr:`EVERY_S`. A line gives the simulated time against its cap (the last chunk may pass it), the kinetic energy against the
     settled level (settling stops below it) and the wall time to the cap at the rate since the last line (a settling
     bed steps slower as its contacts grow): where it stops sooner, as it does once the energy is low, it ends sooner."""
 
-    def __init__(self, what: str, log=print, settled_ratio: float | None = None, every_s: float = 15.0, clock=time.perf_counter):
+    EVERY_S = 15.0
+
+    def __init__(self, what: str, log=print, settled_ratio: float | None = None, every_s: float | None = None, clock=time.perf_counter):
+        if every_s is None:  # a log may say how often it wants progress lines (math.inf: none; the CLI's --quiet)
+            every_s = getattr(log, "progress_every_s", self.EVERY_S)
         self.what, self.log, self.settled_ratio, self.every_s, self.clock = what, log, settled_ratio, float(every_s), clock
         self.start = self.last = clock()
         self.last_t_s = 0.0
@@ -329,6 +334,14 @@ class PrepProgress:
         from .observers import duration_text
 
         self.log(f"{self.what}: done in {duration_text(self.clock() - self.start)}" + (f" ({detail})" if detail else ""))
+
+
+def quiet_log(line: str) -> None:
+    """A build's log that prints its lines but wants no progress lines (:class:`PrepProgress`): the CLI's ``--quiet``."""
+    print(line)
+
+
+quiet_log.progress_every_s = math.inf
 
 
 def settle_detail(info: dict) -> str:

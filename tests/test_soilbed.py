@@ -61,6 +61,30 @@ def test_a_preparation_says_its_progress_every_so_often_with_an_upper_bound_on_t
     assert settle_detail({"settle_time_s": 0.19, "settled": False}) == "190 ms simulated, not settled: the time cap came first"
 
 
+def test_quiet_keeps_a_preparations_opening_and_closing_lines_and_drops_its_progress(tmp_path, monkeypatch):
+    from mulchwarp.cli import main
+    from mulchwarp.protocols import Protocol
+    from mulchwarp.soilbed import quiet_log
+
+    now = [0.0]
+    said = []
+    monkeypatch.setattr("builtins.print", lambda line, **kw: said.append(line))
+    p = PrepProgress("repose: filling the tube", quiet_log, 1e-4, clock=lambda: now[0])
+    for t in (20.0, 40.0, 600.0):
+        now[0] = t
+        p("repose: filling the tube", t * 1e-3, 0.6, 1e-3)
+    p.done("515 ms simulated, settled")
+    assert said == ["repose: filling the tube: done in 10 min (515 ms simulated, settled)"]
+    monkeypatch.undo()
+    # the CLI gives a run's build the quiet log with --quiet, print without
+    logs = []
+    monkeypatch.setattr(Protocol, "run", lambda self, cfg, **kw: logs.append(kw["log"]) or {"status": "separated"})
+    monkeypatch.setattr("mulchwarp.cli.print_summary", lambda protocol, summary: 0)
+    for quiet in (["--quiet"], []):
+        assert main(["repose", "--out", str(tmp_path / "r"), *quiet]) == 0
+    assert logs == [quiet_log, print]
+
+
 def test_a_pour_reports_each_check_of_its_settling_until_the_bed_is_at_rest(frictional_pour):
     import re
 
