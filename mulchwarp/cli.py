@@ -125,7 +125,7 @@ def _resume(args) -> int:
     from .soilbed import quiet_log
 
     summary = resume(args.path, progress=False if args.quiet else None, checkpoint_every_s=args.checkpoint_every_s, force=args.force,
-                     log=quiet_log if args.quiet else print)  # fmt: skip
+                     build_log=quiet_log if args.quiet else print)  # fmt: skip
     return print_summary(protocol_of_run(summary["inputs"]), summary)
 
 
@@ -245,7 +245,7 @@ def run_protocol_command(command: str, args) -> int:
     summary = protocol.run(cfg, out_dir=args.out, reference=args.reference, write_usd=not args.no_usd, progress=progress,
                            overwrite=args.overwrite, force=args.force, animate=args.animate,
                            checkpoint_every_s=getattr(args, "checkpoint_every_s", None), pictures=not args.no_pictures,
-                           log=quiet_log if args.quiet else print)  # fmt: skip
+                           build_log=quiet_log if args.quiet else print)  # fmt: skip
     return print_summary(protocol, summary)
 
 

@@ -230,7 +230,7 @@ def run_trial(protocol_name: str, config: dict, folder: str, write_usd: bool = T
         summary = _resumed(folder, _trial_log(folder))  # a trial an earlier, killed sweep left half done goes on from its checkpoint
         if summary is None:
             summary = protocol.run(cfg, out_dir=folder, write_usd=write_usd, progress=False, overwrite=True, pictures=pictures,
-                                   log=_trial_log(folder))  # fmt: skip
+                                   build_log=_trial_log(folder))  # fmt: skip
         return {"status": summary["status"], "message": summary.get("message", ""), "summary": strict_json(summary),
                 "wall_s": time.perf_counter() - t0}  # fmt: skip
     except Exception as exc:  # noqa: BLE001 - a failed trial is a result, not the end of the sweep
@@ -243,13 +243,13 @@ def _trial_log(folder: str):
     a line on the worker's output, led by the trial's folder name, as the trials of a sweep run side by side."""
     name = Path(folder).name
 
-    def log(line: str) -> None:
+    def say(line: str) -> None:
         print(f"[{name}] {line}", flush=True)
 
-    return log
+    return say
 
 
-def _resumed(folder: str, log=print) -> dict | None:
+def _resumed(folder: str, build_log=print) -> dict | None:
     """The summary of ``folder``'s run resumed from its checkpoint (:mod:`mulchwarp.resume`); None when it has none or
     it cannot go on alike (e.g. the code changed since): the trial then runs again from its start."""
     from .protocols import resume
@@ -258,7 +258,7 @@ def _resumed(folder: str, log=print) -> dict | None:
     if not (Path(folder) / CHECKPOINT_NAME).is_file():
         return None
     try:
-        return resume(folder, progress=False, log=log)
+        return resume(folder, progress=False, build_log=build_log)
     except InputError as exc:
         log.info("trial %s runs again from its start: %s", folder, exc)
         return None

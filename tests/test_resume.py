@@ -187,3 +187,40 @@ def test_a_sweep_trial_a_kill_left_half_done_goes_on_from_its_checkpoint(tmp_pat
     again = run_trial("tensile", config, str(tmp_path / "trial"))  # the rerun of the sweep
     assert again["status"] == "separated" and again["summary"]["resumed_at_steps"]
     _same_run(tmp_path / "whole", tmp_path / "trial")
+
+
+def test_a_run_whose_reference_curve_is_gone_resumes_with_a_warning(tmp_path, monkeypatch, caplog):
+    import shutil
+
+    cfg = tensile.TensileConfig(**SMALL_TENSILE)
+    tensile.run(cfg, out_dir=tmp_path / "a", progress=False)
+    ref = tmp_path / "measured.csv"
+    shutil.copy(tmp_path / "a" / "curve.csv", ref)  # a curve of the same test stands in for a measured one
+    undo = _killed_at_row(monkeypatch, 25)
+    with pytest.raises(_Killed):
+        tensile.run(cfg, out_dir=tmp_path / "b", reference=str(ref), progress=False, checkpoint_every_s=0)
+    undo()
+    ref.unlink()
+    with caplog.at_level("WARNING", logger="mulchwarp"):
+        summary = resume(tmp_path / "b", progress=False, checkpoint_every_s=0)
+    assert summary["status"] == "separated" and summary["resumed_at_steps"]
+    assert any("reference curve" in r.getMessage() and "is gone" in r.getMessage() for r in caplog.records)
+
+
+def test_a_sweep_trial_whose_checkpoint_cannot_go_on_runs_again_from_its_start(tmp_path, monkeypatch):
+    import dataclasses
+
+    import mulchwarp.resume
+    from mulchwarp.resume import RunCheckpointer
+    from mulchwarp.sweep import run_trial
+
+    monkeypatch.setattr(RunCheckpointer, "due", lambda self: True)
+    config = dataclasses.asdict(tensile.TensileConfig(**SMALL_TENSILE))
+    undo = _killed_at_row(monkeypatch, 25)
+    with pytest.raises(_Killed):
+        run_trial("tensile", config, str(tmp_path / "trial"))
+    undo()
+    monkeypatch.setattr(mulchwarp.resume, "code_fingerprint", lambda: "another version of the code")
+    again = run_trial("tensile", config, str(tmp_path / "trial"))
+    assert again["status"] == "separated", again["message"]
+    assert "resumed_at_steps" not in again["summary"]  # refused to go on (the code changed): it ran from its start

@@ -78,7 +78,7 @@ def test_quiet_keeps_a_preparations_opening_and_closing_lines_and_drops_its_prog
     monkeypatch.undo()
     # the CLI gives a run's build the quiet log with --quiet, print without
     logs = []
-    monkeypatch.setattr(Protocol, "run", lambda self, cfg, **kw: logs.append(kw["log"]) or {"status": "separated"})
+    monkeypatch.setattr(Protocol, "run", lambda self, cfg, **kw: logs.append(kw["build_log"]) or {"status": "separated"})
     monkeypatch.setattr("mulchwarp.cli.print_summary", lambda protocol, summary: 0)
     for quiet in (["--quiet"], []):
         assert main(["repose", "--out", str(tmp_path / "r"), *quiet]) == 0

@@ -55,12 +55,12 @@ class Protocol:
 
     def run(self, config=None, out_dir=None, reference=None, write_usd: bool = True, progress=None, overwrite: bool = False,
             force: bool = False, animate: bool = False, checkpoint_every_s: float | None = DEFAULT_CHECKPOINT_EVERY_S,
-            pictures: bool = True, log=print) -> dict:  # fmt: skip
+            pictures: bool = True, build_log=print) -> dict:  # fmt: skip
         """Build and run this protocol into a run folder; returns the summary dict (``animate``: also animation.gif;
         ``pictures=False``: no pictures, as for a sweep's or a fit's trials; :func:`replot` draws them later).
 
         ``checkpoint_every_s``: wall seconds between the run's checkpoints, from which :func:`resume` goes on after a
-        kill (0: at every row; None: none). ``log``: where the build's lines go (a soil scene's preparation:
+        kill (0: at every row; None: none). ``build_log``: where the build's lines go (a soil scene's preparation:
         :class:`mulchwarp.soilbed.PrepProgress`), for a protocol whose build takes one.
         """
         from ..protocol import run_and_report
@@ -68,17 +68,18 @@ class Protocol:
 
         if checkpoint_every_s is not None:
             check_every_s(checkpoint_every_s)  # before the (maybe long) build
-        setup = self.build_logged(config or self.config_cls(), log)
+        setup = self.build_logged(config or self.config_cls(), build_log)
         return run_and_report(self, setup, out_dir=out_dir, reference=reference, write_usd=write_usd, progress=progress,
                               overwrite=overwrite, force=force, animate=animate, checkpoint_every_s=checkpoint_every_s,
                               pictures=pictures)  # fmt: skip
 
-    def build_logged(self, config, log=print):
-        """``build(config)``, its lines through ``log`` where the build takes one (the soil protocols' preparation)."""
+    def build_logged(self, config, build_log=print):
+        """``build(config)``, its lines through ``build_log`` where the build takes a ``log`` (the soil protocols'
+        preparation)."""
         import inspect
 
         if "log" in inspect.signature(self.build).parameters:
-            return self.build(config, log=log)
+            return self.build(config, log=build_log)
         return self.build(config)
 
 
@@ -164,14 +165,15 @@ def _read_resolved(run_dir: Path) -> dict:
         raise InputError(f"{resolved_path}: not readable JSON ({exc})") from None
 
 
-def _build_run(protocol: Protocol, run_dir: Path, resolved: dict, log=print):
+def _build_run(protocol: Protocol, run_dir: Path, resolved: dict, build_log=print):
     """The setup of the run in ``run_dir``, built again from its config.resolved.json (``resolved``)."""
     from ..config import config_from_dict
 
-    return protocol.build_logged(config_from_dict(protocol.config_cls, resolved["config"], source=str(run_dir / "config.resolved.json")), log)
+    return protocol.build_logged(config_from_dict(protocol.config_cls, resolved["config"], source=str(run_dir / "config.resolved.json")), build_log)
 
 
-def resume(run_dir, progress=None, checkpoint_every_s: float | None = DEFAULT_CHECKPOINT_EVERY_S, force: bool = False, log=print) -> dict:
+def resume(run_dir, progress=None, checkpoint_every_s: float | None = DEFAULT_CHECKPOINT_EVERY_S, force: bool = False,
+           build_log=print) -> dict:
     """Go on with a killed or interrupted run from its last checkpoint (:mod:`mulchwarp.resume`); returns its summary.
 
     The setup is built again from config.resolved.json; the run then ends as the run that never stopped
@@ -179,7 +181,7 @@ def resume(run_dir, progress=None, checkpoint_every_s: float | None = DEFAULT_CH
     any stepping, when the folder has no checkpoint, when another run holds the folder, when mulchwarp's code,
     the packages it depends on or the CPU changed since the checkpoint, or when the rebuilt inputs differ from
     the run's (``force``: go on anyway in the last two cases, not bit for bit). A reference curve that is gone
-    is left out of the summary, with a warning. ``log``: where the build's lines go (:meth:`Protocol.run`).
+    is left out of the summary, with a warning. ``build_log``: where the build's lines go (:meth:`Protocol.run`'s ``log``).
     """
     from ..jsonio import strict_json
     from ..protocol import finish_run, resolved_inputs
@@ -207,7 +209,7 @@ def resume(run_dir, progress=None, checkpoint_every_s: float | None = DEFAULT_CH
         ref = read_reference(ref_file) if ref_file and Path(ref_file).exists() else None
         if ref_file and ref is None:
             log.warning("the run's reference curve %s is gone; the resumed run's summary does not compare with it", ref_file)
-        setup = _build_run(protocol, run_dir, resolved, log)
+        setup = _build_run(protocol, run_dir, resolved, build_log)
         rebuilt = strict_json(resolved_inputs(protocol, setup))
         if rebuilt != resolved and not force:
             diff = sorted(k for k in set(rebuilt) | set(resolved) if rebuilt.get(k) != resolved.get(k))
