@@ -38,6 +38,16 @@ BODY_PLANE = wp.constant(1)
 BODY_SPHERE = wp.constant(2)
 BODY_BOX = wp.constant(3)  # an exact box (the ``box`` primitive): its half sizes about center0, in its own frame
 VERTEX_HITS_MAX = wp.constant(8)  # facet contacts per sharp vertex that the counting pass keeps for the pushing one
+BODY_MASK_BITS = wp.constant(31)  # bodies 0-30 have a bit in the per-node and per-particle body masks; the others are always tested
+
+
+@wp.func
+def body_masked_out(mask: wp.int32, b: wp.int32) -> bool:
+    """Whether body ``b``'s bit is clear in a node's or a particle's body mask (a plane it cannot reach within the chunk:
+    node_body_contact and soil_forces do not test it)."""
+    if b < BODY_MASK_BITS:
+        return ((mask >> b) & 1) == 0
+    return False
 
 
 @wp.func
@@ -383,7 +393,7 @@ def node_body_contact(
     # the candidates near a body (rebuilt on the host before each captured chunk): active_nodes[:active_count[0]]
     active_nodes: wp.array(dtype=wp.int32),
     active_count: wp.array(dtype=wp.int32),
-    # per node, bit b set: test body b (b < 31; the others always); a plane's bit is clear while the node is far from it
+    # per node, bit b set: test body b (b < BODY_MASK_BITS; the others always); a plane's bit is clear while the node is far from it
     node_body_mask: wp.array(dtype=wp.int32),
 ):
     """Project free nodes out of every body and apply the contact and friction velocity change, over nodes.
@@ -407,9 +417,8 @@ def node_body_contact(
     r = contact_radius
     tested = node_body_mask[i]
     for b in range(body_count):
-        if b < 31:
-            if ((tested >> b) & 1) == 0:
-                continue
+        if body_masked_out(tested, b):
+            continue
         y = wp.vec3d()  # the node in the body's frame (not needed for a plane)
         if body_kind[b] != BODY_PLANE:  # far from the body's bounding sphere: no contact, no mesh query
             centre = body_pivot[b] + body_rotation[b] * (body_center0[b] - body_pivot0[b])

@@ -36,7 +36,7 @@ Units: positions [m], velocities [m/s], angular velocities [rad/s], forces [N], 
 
 import warp as wp
 
-from .contact import box_gap_sq, closest_on_triangle, contact_geometry, facet_intact, outside_box, to_body
+from .contact import body_masked_out, box_gap_sq, closest_on_triangle, contact_geometry, facet_intact, outside_box, to_body
 from .nodes import cundall_damped
 
 wp.set_module_options({"enable_backward": False})
@@ -405,7 +405,7 @@ def soil_forces(
     body_impulse: wp.array(dtype=wp.vec3d),
     body_angular_impulse: wp.array(dtype=wp.vec3d),
     stats: wp.array(dtype=wp.float64),
-    # per particle, bit b set: test body b (b < 31; the others always); a plane's bit is clear while the particle is far
+    # per particle, bit b set: test body b (b < BODY_MASK_BITS; the others always); a plane's bit is clear while the particle is far
     # from it. hist_in_place != 0: the body histories are read and written in place (a far particle's is zero already)
     body_mask: wp.array(dtype=wp.int32),
     hist_in_place: wp.int32,
@@ -446,12 +446,11 @@ def soil_forces(
     # bodies (kinematic)
     tested = body_mask[i]
     for b in range(bodies.count * (parts & 1)):
-        if b < 31:
-            if ((tested >> b) & 1) == 0:  # a plane out of reach (SoilForces.prepare): no contact, a zero history
-                if mode != 0 and hist_in_place == 0:
-                    body_hist_t_out[i, b] = z3
-                    body_hist_r_out[i, b] = z3
-                continue
+        if body_masked_out(tested, b):  # a plane out of reach (SoilForces.prepare): no contact, a zero history
+            if mode != 0 and hist_in_place == 0:
+                body_hist_t_out[i, b] = z3
+                body_hist_r_out[i, b] = z3
+            continue
         if bodies.kind[b] != 1:  # not a plane: skip bodies whose box is out of reach (no mesh query)
             yb = to_body(xi, bodies.pivot[b], bodies.rotation[b], bodies.pivot0[b]) - bodies.center0[b]
             if outside_box(yb, bodies.half_extent[b], ri + wp.length(vi) * dt):

@@ -32,6 +32,13 @@ from .errors import InputError, require_range
 log = logging.getLogger(__name__)
 
 MESH, PLANE, SPHERE, BOX = 0, 1, 2, 3  # kernels.contact.BODY_*; a BOX keeps its mesh for display and its edges
+MASK_BITS = int(kernels.contact.BODY_MASK_BITS)  # bodies with a bit in a node's or a particle's body mask
+
+
+def always_tested_bits(bodies) -> int:
+    """The body-mask bits (kernels.contact.body_masked_out) set for every node and particle: every body but the planes,
+    which a point tests only while it can reach them (the kernels cull meshes, boxes and spheres by their bounds)."""
+    return int(sum(1 << k for k, b in enumerate(bodies[:MASK_BITS]) if b.shape.kind != PLANE))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -483,10 +490,9 @@ class BodyContact:
         self._all_nodes_active = False  # True: list every node and test it against every body (the same bits, slower; for the tests)
         self._planes_only = all(b.shape.kind == PLANE for b in bs.bodies)
         # a node is tested against a plane only while it can reach it within the chunk: per node, one bit per body
-        # (bodies 0-30; the others are always tested) that node_body_contact tests; a mesh or sphere body's bit is
-        # always set (the kernel culls those by their bounding ball and box itself)
+        # (the first MASK_BITS; the others are always tested) that node_body_contact tests
         self._plane_normal0_np = np.array([np.asarray(b.shape.normal, dtype=np.float64) for b in bs.bodies]).reshape(-1, 3)
-        self._always_tested_bits = int(sum(1 << k for k, b in enumerate(bs.bodies[:31]) if b.shape.kind != PLANE))
+        self._always_tested_bits = always_tested_bits(bs.bodies)
         self._node_body_mask = wp.full(max(model.node_count, 1), -1, dtype=wp.int32, device=d)
         # each mesh body's box in its own frame (8 corners), for the candidate lists
         self._box_corners = []
@@ -548,9 +554,9 @@ class BodyContact:
         mask = np.full(model.node_count, self._always_tested_bits, dtype=np.int64)
         for k, b in enumerate(bs.bodies):
             if b.shape.kind == PLANE:
-                if self._all_nodes_active or k >= 31 or np.linalg.norm(omega[k]) > 0.0:
+                if self._all_nodes_active or k >= MASK_BITS or np.linalg.norm(omega[k]) > 0.0:
                     near[:] = True  # a turning plane (or one past the mask's bits) is tested by every node
-                    mask |= (1 << k) if k < 31 else 0
+                    mask |= (1 << k) if k < MASK_BITS else 0
                     continue
                 # the node's height over the plane now, against the contact radius, the plane's travel and the
                 # nodes' (plus a bond length, for a node pushed there by a tool or the soil rather than by its speed)

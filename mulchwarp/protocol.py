@@ -297,10 +297,15 @@ class LoadPacer:
         return self.factor
 
 
+def _steps_to(spec: ProtocolSpec, elongation: float) -> int:
+    """Steps to ``elongation`` (at least 1) at the spec's speed and time step."""
+    total_time = elongation * spec.gauge_length_m / spec.separation_speed_m_s
+    return max(1, int(math.ceil(total_time / spec.dt_s)))
+
+
 def planned_steps(spec: ProtocolSpec) -> int:
     """Steps to the maximum elongation at the spec's time step."""
-    total_time = spec.max_elongation * spec.gauge_length_m / spec.separation_speed_m_s
-    return max(1, int(math.ceil(total_time / spec.dt_s)))
+    return _steps_to(spec, spec.max_elongation)
 
 
 def expected_steps(spec: ProtocolSpec) -> int:
@@ -308,8 +313,7 @@ def expected_steps(spec: ProtocolSpec) -> int:
     planned = planned_steps(spec)
     if spec.expected_elongation is None:
         return planned
-    total_time = spec.expected_elongation * spec.gauge_length_m / spec.separation_speed_m_s
-    return max(1, min(planned, int(math.ceil(total_time / spec.dt_s))))
+    return min(planned, _steps_to(spec, spec.expected_elongation))
 
 
 def estimate_wall_s(spec: ProtocolSpec, steps: int) -> float | None:

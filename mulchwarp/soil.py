@@ -402,13 +402,12 @@ class SoilForces:
         self.use_film_list = True  # False: every particle at every film sub-step (the same bits, slower; for the tests)
         self._film_buffers = None  # (sub-steps, force increments, torque increments, touching flags)
         # a particle is tested against a plane only while it can reach it within the chunk: per particle, one bit per
-        # body (bodies 0-30; the others are always tested) that soil_forces tests; a mesh, box or sphere body's bit is
-        # always set (the kernel culls those by their box itself). Made in prepare.
-        from .bodies import PLANE
+        # body (the first bodies.MASK_BITS; the others are always tested) that soil_forces tests. Made in prepare.
+        from .bodies import MASK_BITS, PLANE, always_tested_bits
 
         bodies = model.bodies.bodies if model.bodies is not None else ()
-        self._planes = [(k, np.asarray(b.shape.normal, dtype=np.float64)) for k, b in enumerate(bodies) if b.shape.kind == PLANE and k < 31]
-        self._always_tested_bits = int(sum(1 << k for k, b in enumerate(bodies[:31]) if b.shape.kind != PLANE))
+        self._planes = [(k, np.asarray(b.shape.normal, dtype=np.float64)) for k, b in enumerate(bodies) if b.shape.kind == PLANE and k < MASK_BITS]
+        self._always_tested_bits = always_tested_bits(bodies)
         self._body_mask = wp.full(max(self.soil.count, 1), -1, dtype=wp.int32, device=d)
         self._every_body = wp.full(max(self.soil.count, 1), -1, dtype=wp.int32, device=d)  # for a state not prepared here
         self._mask_of = None  # the state the mask was made for

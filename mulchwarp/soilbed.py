@@ -349,13 +349,6 @@ def settle_detail(info: dict) -> str:
     return f"{info['settle_time_s'] * 1e3:.0f} ms simulated, {'settled' if info['settled'] else 'not settled: the time cap came first'}"
 
 
-def print_progress(what: str, t_s: float, t_max_s: float, ratio: float) -> None:
-    """A progress line (works when output is not a terminal)."""
-    import sys
-
-    print(f"{what}: t = {t_s * 1e3:7.1f} ms of at most {t_max_s * 1e3:.0f} ms, kinetic energy / (m g r) = {ratio:.3g}", file=sys.stderr, flush=True)
-
-
 def pour_bed(spec: BedSpec | None = None, device=None, progress=None, threads: int = 0) -> SoilBed:
     """Rain ``spec``'s particles into its box, settle them and measure the bed (see the module doc).
 
