@@ -187,3 +187,57 @@ def test_the_default_stop_rule_needs_both_clamps():
     from mulchwarp.protocol import clamps_separated
 
     assert clamps_separated(SimpleNamespace(spec=SimpleNamespace(pull_clamp=None, anchor_clamp=None), elongation=0.5)) is None
+
+
+def test_the_preparations_caps_key_their_own_prepared_scene_and_bad_ones_are_refused():
+    # a scene prepared with other caps must never be read back for the default (the key would hide the difference)
+    base = pickup._prep_key(pickup.PickupConfig())
+    assert pickup._prep_key(pickup.PickupConfig(relax_steps=60_000)) != base
+    assert pickup._prep_key(pickup.PickupConfig(burial_settle_s=0.9)) != base
+    assert pickup._prep_key(pickup.PickupConfig(working_depth_m=0.002)) == base  # the tool is not part of the prepared scene
+    for bad in (0.0, 0.005, 11.0, float("nan")):
+        with pytest.raises(InputError, match="burial_settle_s"):
+            pickup.PickupConfig(burial_settle_s=bad)
+    for bad in (-1, 1_000_001, 2.5, True):
+        with pytest.raises(InputError, match="relax_steps"):
+            pickup.PickupConfig(relax_steps=bad)
+
+
+class _FakeRelaxSolver:
+    """What _relax_film asks of a solver: advance (counted), measure (a film that never comes to rest, or one at rest
+    after ``rest_after`` steps) and the damping it sets and gives back."""
+
+    def __init__(self, rest_after=None):
+        from types import SimpleNamespace
+
+        self.damping, self.film_substeps, self.soil = 0.0, 4, SimpleNamespace(damping=0.0)
+        self.steps, self.rest_after, self.seen = 0, rest_after, []
+
+    def set_damping(self, film, soil):
+        self.damping, self.soil.damping = film, soil
+
+    def advance(self, state, control, dt, n):
+        self.seen.append((n, self.damping, self.soil.damping, self.film_substeps))
+        self.steps += n
+        state.time_s += n * dt
+
+    def measure(self, state, control):
+        from types import SimpleNamespace
+
+        resting = self.rest_after is not None and self.steps >= self.rest_after
+        return SimpleNamespace(kinetic_energy_J=0.0 if resting else 1.0)
+
+
+@pytest.mark.parametrize("steps, rest_after, taken", [(20_000, None, 20_000), (2_500, None, 2_500), (0, None, 0), (20_000, 3_000, 3_000)])
+def test_the_film_relax_takes_its_cap_of_steps_damped_and_stops_once_at_rest(steps, rest_after, taken):
+    from types import SimpleNamespace
+
+    model = SimpleNamespace(stable_time_step=lambda: 1e-6, total_mass_kg=1e-5)
+    state = SimpleNamespace(time_s=0.0)
+    solver = _FakeRelaxSolver(rest_after)
+    lines = []
+    assert pickup._relax_film(model, solver, state, None, steps, log=lines.append) == taken
+    assert solver.steps == taken
+    assert all(n <= 1000 and (d, sd, sub) == (0.7, 0.3, 1) for n, d, sd, sub in solver.seen)  # damped, the film in single steps
+    assert (solver.damping, solver.soil.damping, solver.film_substeps) == (0.0, 0.0, 4)  # the run's settings given back
+    assert lines and ("at rest" in lines[-1]) == (rest_after is not None)

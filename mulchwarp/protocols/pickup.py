@@ -113,6 +113,11 @@ class PickupConfig(SoilFields, FilmRunConfig):
     gravity_m_s2: float = param(9.81, "--gravity", 1.0, "gravity along -z [m/s^2] (default 9.81)", kind="positive", group="film")
     damping: float = param(0.0, "--damping", 1.0, "Cundall damping of the film's nodes (default 0)", kind="nonnegative", group="numerics")
     frames: int = param(200, "--frames", None, "output rows in curve.csv (default 200)", kind="int", group="numerics")
+    burial_settle_s: float = param(0.3, "--burial-settle-ms", 1e-3, "preparation: the soil over the film's edges settles until at rest or "
+                                   "for this long, 10-10000 [ms simulated] (default 300; docs/pickup.md: longer changes the answer no "
+                                   "more than another seed)", kind="positive", group="protocol")  # fmt: skip
+    relax_steps: int = param(20_000, "--relax-steps", None, "preparation: then the film relaxes at its own mass until still or for this "
+                             "many steps, 0-1000000 (default 20000)", kind="int", group="protocol")  # fmt: skip
     bond_strength_Pa: float = param(9.9e6, "--bond-strength-mpa", 1e6, "per-bond strength [MPa] (default 9.9, as the tensile test)",
                                     kind="positive")  # fmt: skip
 
@@ -127,6 +132,11 @@ class PickupConfig(SoilFields, FilmRunConfig):
                 raise InputError(f"{name} must be a whole number in [0, 1000], got {n!r}")
         for name in ("tine_mesh_unit_m", "rotor_radius_m"):
             require_finite_positive(name, getattr(self, name))
+        if not (isinstance(self.burial_settle_s, (int, float)) and 0.01 <= self.burial_settle_s <= 10.0):
+            raise InputError(f"burial_settle_s must be in [0.01, 10] s (--burial-settle-ms 10-10000), got {self.burial_settle_s!r}")
+        n = self.relax_steps
+        if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= 1_000_000:
+            raise InputError(f"relax_steps must be a whole number in [0, 1000000], got {n!r}")
         if not (isinstance(self.rotor_speed_ratio, (int, float)) and 0.05 <= abs(self.rotor_speed_ratio) <= 20.0):
             raise InputError(f"rotor_speed_ratio must be in [-20, -0.05] or [0.05, 20], got {self.rotor_speed_ratio!r}")
         if not isinstance(self.tine, str) or not self.tine:
@@ -382,26 +392,34 @@ def _check_room(cfg: PickupConfig, g: dict, placed: list, motion: Motion, z_surf
                                  f"{g['bin_width_m'] * 1e3:g} mm): make bin_length_m / bin_width_m larger or the film or tool smaller")  # fmt: skip
 
 
-def _relax_film(model, solver, state, control, steps: int = 20_000, log=print) -> None:
-    """Damped steps (Cundall 0.7 on film and soil) until the film's kinetic energy is tiny, at most ``steps``; the
-    film in one step per step of the soil whatever the run's ``film_substeps`` (the kept state does not depend on it;
-    :func:`mulchwarp.soilbed.preparing`). Its progress goes through ``log`` (:class:`mulchwarp.soilbed.PrepProgress`)."""
+def _relax_film(model, solver, state, control, steps: int = 20_000, log=print) -> int:
+    """Damped steps (Cundall 0.7 on film and soil) in chunks of 1000 until the film's kinetic energy is tiny, at most
+    ``steps`` (0: none); the film in one step per step of the soil whatever the run's ``film_substeps`` (the kept state
+    does not depend on it; :func:`mulchwarp.soilbed.preparing`). Its progress goes through ``log``
+    (:class:`mulchwarp.soilbed.PrepProgress`). Returns the steps taken."""
     from ..soilbed import PrepProgress, preparing
 
     what = "pickup: relaxing the film at its own mass"
+    if steps <= 0:
+        log(f"{what}: skipped (relax_steps 0)")
+        return 0
     log(f"{what} (at most {steps:,} steps)")
     dt = 0.9 * model.stable_time_step()
     scale = model.total_mass_kg * 1e-6  # kinetic energy of the film moving at 1 mm/s
     progress = PrepProgress(what, log, settled_ratio=0.5)
-    chunks = max(1, steps // 1000)
+    taken = 0
+    t0 = state.time_s
     with preparing(solver, 0.7, 0.3):
-        for _ in range(chunks):
-            solver.advance(state, control, dt, 1000)
+        while taken < steps:
+            n = min(1000, steps - taken)
+            solver.advance(state, control, dt, n)
+            taken += n
             ratio = solver.measure(state, control).kinetic_energy_J / scale
-            progress(what, state.time_s, chunks * 1000 * dt, ratio)
+            progress(what, state.time_s - t0, steps * dt, ratio)
             if ratio < 0.5:
                 break
-    progress.done(f"{state.time_s * 1e3:.1f} ms simulated, " + ("at rest" if ratio < 0.5 else "still moving: the step cap came first"))
+    progress.done(f"{(state.time_s - t0) * 1e3:.1f} ms simulated, " + ("at rest" if ratio < 0.5 else "still moving: the step cap came first"))
+    return taken
 
 
 def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
@@ -453,13 +471,13 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
         # whatever its mass; its weight, 0.9 Pa at x100, is nothing to the soil)
         twin_solver = Solver(twin, gravity_m_s2=(0.0, 0.0, -cfg.gravity_m_s2), threads=cfg.threads)
         spec = BedSpec(g["bin_length_m"], g["bin_width_m"], g["soil_depth_m"], cfg.particle_radius_m, cfg.radius_spread, material, pair, cfg.body_pair(),
-                       settle_time_s=0.3)  # fmt: skip
+                       settle_time_s=cfg.burial_settle_s)  # fmt: skip
         twin_path = cache_dir() / f"pickup_twin_{key}.npz"
         settle_and_keep(twin_path, twin, twin_solver, spec, "pickup: laying the film and burying its edges", log)
         state, control, info = load_prepared(twin_path, model)
         twin_path.unlink(missing_ok=True)  # it has served: the run's own prepared scene is kept below
         # the film, 100 x lighter now, relaxes in this model (damped) before the clock starts
-        _relax_film(model, solver, state, control, log=log)
+        _relax_film(model, solver, state, control, cfg.relax_steps, log=log)
         from ..checkpoint import save_checkpoint
         from ..soilbed import reset_clock
 
