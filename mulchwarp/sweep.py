@@ -62,7 +62,12 @@ log = logging.getLogger(__name__)
 DEFAULT_RESPONSES = {
     "tensile": ["elongation_at_separation", "peak_force_N", "initial_stiffness_N_per_m", "tensile_strength_MPa"],
     "tear": ["mean_tear_force_N", "peak_tear_force_N", "tear_elongation"],
+    "pickup": ["lifted_fraction", "fragments", "broken_bonds", "mean_draft_N", "peak_draft_N", "soil_particles_moved"],
+    "pullout": ["peak_force_N", "peak_over_theory"],
+    "repose": ["angle_deg", "heap_height_m", "mean_grain_radius_from_axis_m"],
 }
+#: What a seed sweep's statistics.json always summarizes where a summary has it, besides the spec's responses.
+SEED_STATISTICS_KEYS = ("elongation_at_separation", "peak_force_N", "mean_tear_force_N", "tensile_strength_MPa")
 SPEC_KEYS = {"protocol", "usd", "pictures", "seeds", "responses", "base", "grid", "sample", "name", "cases"}
 
 
@@ -431,7 +436,7 @@ def plot_sweep(out: Path, spec: SweepSpec, trials: list, results: dict) -> None:
         fig.suptitle(f"sweep of {spec.protocol}: {len(ok)} of {len(trials)} trials", fontsize=10)
         _save(fig, out / "sweep.png")
         plt.close(fig)
-    stats = seed_statistics(trials, results)
+    stats = seed_statistics(trials, results, spec.responses)
     if stats:
         write_json_atomic(out / "statistics.json", stats)
         if stats.get("break_positions_along"):
@@ -463,19 +468,33 @@ def sweep_series(ok: list, results: dict, par: str, resp: str, varied: list, mos
     return {label: tuple(map(list, zip(*sorted(pts)))) for label, pts in groups.items()}
 
 
-def seed_statistics(trials: list, results: dict) -> dict | None:
-    """Mean and standard deviation of the responses over seeds, and the first-break positions (seed sweeps only)."""
+def seed_statistics(trials: list, results: dict, responses=()) -> dict | None:
+    """Mean and standard deviation over seeds of ``responses`` (and :data:`SEED_STATISTICS_KEYS`), and the first-break
+    positions (seed sweeps only). Trials that differ in more than their seed (a grid or cases times seeds) are
+    summarized per group of the same other parameters, under ``groups``: pooling them would mix different scenes."""
     if not any("seed" in t.params for t in trials):
         return None
-    ok = [results[t.key]["summary"] for t in trials if results.get(t.key, {}).get("status") in ("separated", "max_elongation")]
-    if not ok:
+    groups: dict = {}
+    for t in trials:
+        if results.get(t.key, {}).get("status") in ("separated", "max_elongation"):
+            others = {k: v for k, v in t.params.items() if k != "seed"}
+            groups.setdefault(json.dumps(others, sort_keys=True, default=str), (others, []))[1].append(results[t.key]["summary"])
+    if not groups:
         return None
-    out = {"trials": len(ok)}
-    for key in ("elongation_at_separation", "peak_force_N", "mean_tear_force_N", "tensile_strength_MPa"):
-        vals = [s[key] for s in ok if isinstance(s.get(key), (int, float))]
-        if vals:
-            out[key] = {"mean": float(np.mean(vals)), "std": float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0, "n": len(vals)}
-    along = [s["first_break_position"]["along"] for s in ok if isinstance(s.get("first_break_position"), dict)]
-    if along:
-        out["break_positions_along"] = along
-    return out
+    keys = list(dict.fromkeys([*SEED_STATISTICS_KEYS, *responses]))
+
+    def summarize(ok: list) -> dict:
+        out = {"trials": len(ok)}
+        for key in keys:
+            vals = [s[key] for s in ok if isinstance(s.get(key), (int, float)) and not isinstance(s.get(key), bool)]
+            if vals:
+                out[key] = {"mean": float(np.mean(vals)), "std": float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0, "n": len(vals)}
+        along = [s["first_break_position"]["along"] for s in ok if isinstance(s.get("first_break_position"), dict)]
+        if along:
+            out["break_positions_along"] = along
+        return out
+
+    if len(groups) == 1:
+        return summarize(next(iter(groups.values()))[1])
+    return {"trials": sum(len(ok) for _, ok in groups.values()),
+            "groups": [{"params": others, **summarize(ok)} for others, ok in groups.values()]}

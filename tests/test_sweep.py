@@ -2,6 +2,7 @@
 
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -231,3 +232,41 @@ def test_sweep_png_draws_a_line_per_value_of_the_other_grid_parameter():
     # one varied parameter: one unlabelled series; too many combinations: points, no lines between unrelated trials
     assert list(sweep_series(trials[:3], results, "film_rolling_friction", "peak_N", ["film_rolling_friction"])) == [""]
     assert list(sweep_series(trials, results, "film_rolling_friction", "peak_N", ["depth_mm", "film_rolling_friction"], most=1)) == [""]
+
+
+def test_seed_statistics_cover_the_specs_responses_per_group_of_the_other_parameters():
+    # a pickup-like seeds x grid sweep: each grid point's seeds are summarized apart (pooling would mix two scenes)
+    from mulchwarp.sweep import Trial, seed_statistics
+
+    draft = {(1e-6, 0): 0.20, (1e-6, 1): 0.24, (1e-6, 2): 0.22, (5e-7, 0): 0.30, (5e-7, 1): 0.26, (5e-7, 2): 0.40}
+    trials, results = [], {}
+    for (dt, seed), d in draft.items():
+        t = Trial({"dt_s": dt, "seed": seed}, {}, f"{dt}-{seed}")
+        trials.append(t)
+        failed = (dt, seed) == (5e-7, 2)  # a failed trial counts in no statistic
+        results[t.key] = {"status": "failed" if failed else "max_elongation",
+                          "summary": {"mean_draft_N": d, "fragments": 1 + seed, "aged": False, "peak_force_N": 2 * d}}
+    stats = seed_statistics(trials, results, ("mean_draft_N", "fragments", "aged"))
+    assert stats["trials"] == 5
+    by_dt = {g["params"]["dt_s"]: g for g in stats["groups"]}
+    assert set(by_dt) == {1e-6, 5e-7}
+    a, b = by_dt[1e-6], by_dt[5e-7]
+    assert a["trials"] == 3 and b["trials"] == 2
+    assert a["mean_draft_N"]["mean"] == pytest.approx(0.22) and a["mean_draft_N"]["std"] == pytest.approx(0.02)
+    assert b["mean_draft_N"]["mean"] == pytest.approx(0.28) and b["mean_draft_N"]["n"] == 2
+    assert a["fragments"]["mean"] == pytest.approx(2.0) and a["peak_force_N"]["mean"] == pytest.approx(0.44)
+    assert "aged" not in a  # a flag is not a number to average
+    one = seed_statistics([t for t in trials if t.params["dt_s"] == 1e-6], results, ("mean_draft_N",))
+    assert "groups" not in one and one["trials"] == 3 and one["mean_draft_N"]["mean"] == pytest.approx(0.22)
+
+
+SCENES = Path(__file__).parents[1] / "scenes"
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in SCENES.glob("sweep_*.toml")))
+def test_every_shipped_sweep_spec_loads_and_its_trials_validate(name):
+    from mulchwarp.sweep import expand_trials
+
+    spec = load_sweep_spec(SCENES / name)
+    trials = expand_trials(spec)
+    assert trials and len({t.key for t in trials}) == len(trials)  # every trial its own run folder
