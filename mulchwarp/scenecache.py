@@ -117,7 +117,6 @@ def size_text(n: float) -> str:
         if n < 1000 or unit == "GB":
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
         n /= 1000.0
-    return f"{n:.1f} GB"
 
 
 def describe(found: list[Entry], folder) -> str:

@@ -41,7 +41,7 @@ import numpy as np
 from ..bodies import Motion, mesh_shape
 from ..forces import AirDrag
 from ..config import FilmRunConfig
-from ..errors import InputError, require_finite_positive
+from ..errors import InputError, require_finite_positive, require_int_range, require_range
 from ..fields import MM, param
 from ..film import Film, aged_film, rectangle_film
 from ..outputs import _pyplot, pick_frames, plot_morphology, save_figure
@@ -132,11 +132,8 @@ class PickupConfig(SoilFields, FilmRunConfig):
                 raise InputError(f"{name} must be a whole number in [0, 1000], got {n!r}")
         for name in ("tine_mesh_unit_m", "rotor_radius_m"):
             require_finite_positive(name, getattr(self, name))
-        if not (isinstance(self.burial_settle_s, (int, float)) and 0.01 <= self.burial_settle_s <= 10.0):
-            raise InputError(f"burial_settle_s must be in [0.01, 10] s (--burial-settle-ms 10-10000), got {self.burial_settle_s!r}")
-        n = self.relax_steps
-        if not isinstance(n, int) or isinstance(n, bool) or not 0 <= n <= 1_000_000:
-            raise InputError(f"relax_steps must be a whole number in [0, 1000000], got {n!r}")
+        require_range("burial_settle_s", self.burial_settle_s, 0.01, 10.0, "s")
+        require_int_range("relax_steps", self.relax_steps, 0, 1_000_000)
         if not (isinstance(self.rotor_speed_ratio, (int, float)) and 0.05 <= abs(self.rotor_speed_ratio) <= 20.0):
             raise InputError(f"rotor_speed_ratio must be in [-20, -0.05] or [0.05, 20], got {self.rotor_speed_ratio!r}")
         if not isinstance(self.tine, str) or not self.tine:
