@@ -11,7 +11,7 @@ import argparse
 import dataclasses
 import math
 
-from .config import config_from_dict, load_config
+from .config import FILM_ONLY_FIELDS, config_from_dict, load_config
 from .errors import InputError
 from .fields import FACTOR, FLAG, GROUP, HELP, KIND, flag_fields
 
@@ -88,20 +88,24 @@ def add_film_arguments(parser: argparse.ArgumentParser, config_cls) -> None:
     parser.add_argument("--animate", action="store_true", help="also write animation.gif: the kept frames (film, soil, bodies) as a GIF")
     parser.add_argument("--force", action="store_true", help="run even when the step count is above the refusal limit")
     add_checkpoint_arguments(parser)
-    comp = parser.add_mutually_exclusive_group()
-    comp.add_argument("--compression", action="store_true", default=None, help="bonds also carry compression (YADE PFacet bond)")
-    comp.add_argument("--tension-only", action="store_true", default=None, help="bonds carry tension only (the paper's law)")
+    # A protocol without a film (its config's film_free) still parses the film's flags, so that one given is refused with
+    # the config's reason and the flag's name rather than argparse's "unrecognized arguments", but --help lists none.
+    hidden = FILM_ONLY_FIELDS if getattr(config_cls, "film_free", "") else frozenset()
+
+    def help_of(name: str, text: str) -> str:
+        return argparse.SUPPRESS if name in hidden else text.replace("%", "%%")
+
+    comp = parser if "compression" in hidden else parser.add_mutually_exclusive_group()  # (argparse's usage line fails on a hidden flag in one)
+    comp.add_argument("--compression", action="store_true", default=None, help=help_of("compression", "bonds also carry compression (YADE PFacet bond)"))
+    comp.add_argument("--tension-only", action="store_true", default=None, help=help_of("compression", "bonds carry tension only (the paper's law)"))
     groups = {key: parser.add_argument_group(title) for key, title in _GROUPS}
     for f in flag_fields(config_cls):
-        flag = f.metadata[FLAG]
+        flag, text = f.metadata[FLAG], help_of(f.name, f.metadata.get(HELP, ""))
         if f.metadata.get(KIND) == "bool":  # a switch: --flag on, --no-flag off
-            groups[f.metadata.get(GROUP, "film")].add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=None,
-                                                               help=f.metadata.get(HELP, "").replace("%", "%%"))  # fmt: skip
+            groups[f.metadata.get(GROUP, "film")].add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=None, help=text)
             continue
         parse = _parser_of(f)
-        groups[f.metadata.get(GROUP, "film")].add_argument(
-            flag, dest=f.name, type=parse, default=None, help=f.metadata.get(HELP, "").replace("%", "%%"), metavar=_metavar(flag, parse)
-        )
+        groups[f.metadata.get(GROUP, "film")].add_argument(flag, dest=f.name, type=parse, default=None, help=text, metavar=_metavar(flag, parse))
 
 
 def add_checkpoint_arguments(parser: argparse.ArgumentParser) -> None:
@@ -126,7 +130,9 @@ def config_from_args(cls, args):
         if value is not None:
             factor = f.metadata.get(FACTOR)
             overrides[name] = value * factor if factor not in (None, 1.0) else value
-    if args.compression:
+    if getattr(args, "compression", None) and getattr(args, "tension_only", None):  # (argparse's group says so where the flags are listed)
+        raise InputError("--compression and --tension-only exclude each other: give one")
+    if getattr(args, "compression", None):
         overrides["compression"] = True
     if getattr(args, "tension_only", None):
         overrides["compression"] = False

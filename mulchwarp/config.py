@@ -17,6 +17,7 @@ import math
 import tomllib
 import typing
 from pathlib import Path
+from typing import ClassVar
 
 from .errors import InputError, require_bool, require_finite_positive, require_range
 from .fields import MM, MPA, param
@@ -33,6 +34,7 @@ from .material import (
     paper_bond_stiffness,
 )
 from .modifiers import Anisotropy, StrengthScatter, anisotropic_symmetric_stiffness
+from .soilconfig import SOIL_FILM_FIELDS
 
 # (suffix in a key, SI suffix of the field, factor to SI)
 UNIT_SUFFIXES = (
@@ -54,6 +56,29 @@ STIFFNESS_CALIBRATIONS = ("paper", "lattice")
 # nominal tensile strength (peak force / (W D)) is 15.9 MPa.
 DEFAULT_BOND_STRENGTH_PA = 9.9e6
 
+# The inputs that act on a film only: its lattice and material, its bond law and that law's keys, the film's loading pace,
+# damping, self-contact and display width, and the film-soil pair. A protocol without a film (its config's ``film_free``
+# says so) refuses each of them at any value but its default, and its command offers none of their flags: a setting
+# that could have no effect is an error, not a silent no-op.
+FILM_ONLY_FIELDS = frozenset(
+    {"spacing_m", "topology", "thickness_m", "density_kg_m3", "youngs_modulus_Pa", "stiffness_calibration", "bond_stiffness_N_m",
+     "bond_strength_Pa", "bond_break_force_N", "compression", "bond_law", "break_strain", "td_stiffness_ratio", "td_strength_ratio",
+     "weibull_modulus", "mass_scale", "damping", "pace_max", "approach_pace", "self_contact", "usd_display_width_m"}
+    | {name for name, _, _ in law_config_fields()}
+    | SOIL_FILM_FIELDS
+)  # fmt: skip
+
+
+def film_only_fields(cls) -> list:
+    """The fields of config class ``cls`` that act on a film only (:data:`FILM_ONLY_FIELDS`), in declaration order."""
+    return [f for f in dataclasses.fields(cls) if f.name in FILM_ONLY_FIELDS]
+
+
+def _field_default(f):
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    return f.default_factory() if f.default_factory is not dataclasses.MISSING else dataclasses.MISSING
+
 
 @dataclasses.dataclass(frozen=True)
 class _FilmRunFields:
@@ -65,6 +90,10 @@ class _FilmRunFields:
     see mulchwarp.material), unless ``bond_stiffness_N_m`` is given. Breaking force:
     ``bond_break_force_N`` or bond_strength_Pa x thickness x spacing.
     """
+
+    # A protocol without a film sets this to why, e.g. "the angle-of-repose test has no film"; its config then refuses
+    # the film's inputs (FILM_ONLY_FIELDS) at any value but their defaults.
+    film_free: ClassVar[str] = ""
 
     spacing_m: float = param(PAPER_SPACING_M, "--spacing-mm", MM, "node spacing u [mm] (default 1)", kind="positive")
     topology: str = param("symmetric", "--topology", None, "lattice: symmetric (default) or asymmetric", kind="str")
@@ -110,9 +139,15 @@ class _FilmRunFields:
     threads: int = param(0, "--threads", None, "CPU threads per step: 1, 2 (bit-identical to 1: a film-only model in two halves, or "
                          "the soil's particle pairs in two ranges) or 0 (default: 2 on a 2+ core machine for a film-only model of 4000+ "
                          "nodes or a soil of 2000+ free particles)", kind="int", group="numerics")  # fmt: skip
-    seed: int = param(0, "--seed", None, "random seed (strength scatter)", kind="int", group="numerics")
+    seed: int = param(0, "--seed", None, "random seed (the bonds' strength scatter; a soil's pour)", kind="int", group="numerics")
 
     def __post_init__(self):
+        if self.film_free:
+            for f in film_only_fields(type(self)):
+                default, value = _field_default(f), getattr(self, f.name)
+                if value != default:
+                    raise InputError(f"{f.name}: {self.film_free}, so it would have no effect (got {value!r}); leave it out "
+                                     f"(the only value allowed is its default, {default!r})")  # fmt: skip
         require_finite_positive("spacing_m", self.spacing_m, "m")
         if self.topology not in TOPOLOGIES:
             raise InputError(f"topology must be one of {list(TOPOLOGIES)}, got {self.topology!r}")

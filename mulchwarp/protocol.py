@@ -682,24 +682,27 @@ def initial_stiffness(displacement_m: np.ndarray, force_N: np.ndarray, elongatio
 
 
 def common_summary(result: ProtocolResult, model: Model, peak_force_N: float, resolved: dict, out: Path, warn: bool = True) -> dict:
-    """Summary fields every protocol reports: status, bond law, speed, device, quasi-static indicators, inputs."""
+    """Summary fields every protocol reports: status, bond law, speed, device, quasi-static indicators, inputs. A model
+    without a film (the repose test's) has none of the film's: its bond law, node-steps and quasi-static indicators
+    are None (they would describe an empty lattice: a clamp-force check of clamps that hold nothing)."""
     import platform
 
-    qs = quasi_static_indicators(result, peak_force_N)
-    for w in qs["warnings"] if warn else ():
+    film = model.node_count > 0
+    qs = quasi_static_indicators(result, peak_force_N) if film else None
+    for w in qs["warnings"] if warn and film else ():
         log.warning("%s", w)
-    diag = model.bond_law.diagnostics(model, resolved.get("dt_s", 0.0))  # its warnings were logged before the run
+    diag = model.bond_law.diagnostics(model, resolved.get("dt_s", 0.0)) if film else {}  # its warnings were logged before the run
     if warn and diag.get("dashpot_saturation", 0.0) > 0.1:
         log.warning("the dashpot is too stiff for the step (c dt w = %.3g): its force saturates below c ds/dt; "
                     "raise --mass-scale to resolve it", diag["dashpot_saturation"])  # fmt: skip
     out = {
         "status": result.status,
         "message": result.message,
-        "bond_law": {**model.bond_law.parameters(), "compression": model.compression, **diag},
+        "bond_law": {**model.bond_law.parameters(), "compression": model.compression, **diag} if film else None,
         "steps": result.steps,
         "wall_time_s": result.wall_s,
         "steps_per_second": result.steps / result.wall_s if result.wall_s > 0 else None,
-        "node_steps_per_second": result.steps * model.node_count / result.wall_s if result.wall_s > 0 else None,
+        "node_steps_per_second": result.steps * model.node_count / result.wall_s if result.wall_s > 0 and film else None,
         "device": str(model.device),
         "machine": f"{platform.machine()} {platform.processor() or ''} ({os.cpu_count()} cores)".strip(),
         "cpu": cpu_description(),  # Warp compiles its CPU kernels for this CPU: a run's bits follow it (docs/pickup.md)
@@ -710,7 +713,7 @@ def common_summary(result: ProtocolResult, model: Model, peak_force_N: float, re
     }
     if result.resumed_at_steps:  # wall_time_s sums the sessions (the stepping of each; not the rebuilds between)
         out["resumed_at_steps"] = [int(k) for k in result.resumed_at_steps]
-    if "film_stable_mass_node_steps" in result.columns and result.rows.size:
+    if film and "film_stable_mass_node_steps" in result.columns and result.rows.size:
         # film nodes the soil pressed past the step's bound took a stable mass (kernels.node_integrate): how often, how much
         steps = result.column("film_stable_mass_node_steps")
         out["film_stable_mass"] = {"node_steps": int(steps.sum()), "node_steps_fraction": float(steps.sum() / max(result.steps * model.node_count, 1)),
@@ -731,13 +734,21 @@ class ProtocolSetup:
 
 
 def resolved_inputs(protocol, setup: ProtocolSetup) -> dict:
-    """Every input of a run in SI, plus the derived numerics (dt, limits, counts)."""
+    """Every input of a run in SI, plus the derived numerics (dt, limits, counts). A protocol without a film (its config's
+    ``film_free``) lists none of the film's inputs, which it refuses at any value but their defaults; a model without
+    a film no bond law."""
+    from .config import FILM_ONLY_FIELDS
+
     m, spec = setup.model, setup.spec
+    config = dataclasses.asdict(setup.config)
+    film_free = bool(getattr(setup.config, "film_free", ""))
+    if film_free:
+        config = {k: v for k, v in config.items() if k not in FILM_ONLY_FIELDS}
     return {
         "protocol": protocol.title,
         "protocol_name": protocol.name,
-        "config": dataclasses.asdict(setup.config),
-        "bond_law": m.bond_law.parameters(),
+        "config": config,
+        "bond_law": m.bond_law.parameters() if m.node_count else None,
         "force_terms": [t.name for t in setup.solver.force_terms],
         "dt_s": spec.dt_s,
         "stable_dt_s": setup.solver.stable_dt_s,

@@ -8,6 +8,8 @@ from .errors import require_finite_positive, require_int_range, require_range
 from .fields import MM, MPA, param
 
 FILM_SUBSTEPS_MAX = 64  # the most film sub-steps per step of the soil (Solver(film_substeps=...))
+# the film-soil pair and the film's sub-steps: inputs of a film (mulchwarp.config.FILM_ONLY_FIELDS)
+SOIL_FILM_FIELDS = frozenset({"film_friction", "film_rolling_friction", "film_restitution", "film_cohesion_J_m3", "film_substeps"})
 
 
 @dataclasses.dataclass(frozen=True)

@@ -447,9 +447,9 @@ def describe_run(path) -> str:
     if run.frame_count:
         lines.append(f"simulated time: {run.time_s[0]:.6g} .. {run.time_s[-1]:.6g} s")
     n_nodes = run.node_pos_m.shape[1] if run.frame_count else meta.get("node_count", 0)
-    lines.append(f"nodes: {n_nodes}  bonds: {run.bond_nodes.shape[0]}  facets: {run.facet_nodes.shape[0]}")
+    lines.append(f"nodes: {n_nodes}  bonds: {run.bond_nodes.shape[0]}  facets: {run.facet_nodes.shape[0]}" if n_nodes else "film: none")
     if run.soil_pos_m is not None:
         lines.append(f"soil: {meta.get('soil_particle_count', run.soil_radius_m.size)} particles ({run.soil_radius_m.size} written)")
-    if run.frame_count:
+    if run.frame_count and n_nodes:
         lines.append(f"broken at last frame: bonds {int((~run.bond_intact[-1]).sum())}  facets {int(run.hole_indices[-1].size)}")
     return "\n".join(lines)

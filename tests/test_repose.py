@@ -52,6 +52,14 @@ def test_rolling_resistance_and_friction_steepen_the_heap(tmp_path, caplog):
     assert on_disk["angle_deg"] == high["angle_deg"]
     for name in ("curve.csv", "profile.png", "config.resolved.json"):
         assert (tmp_path / "high" / name).is_file()
+    # no film: its resolved inputs list none of the film's, and give back the same config
+    from mulchwarp.config import FILM_ONLY_FIELDS, config_from_dict
+
+    resolved = json.loads((tmp_path / "high" / "config.resolved.json").read_text())
+    assert not FILM_ONLY_FIELDS & set(resolved["config"]) and resolved["bond_law"] is None and "soil_friction" in resolved["config"]
+    assert config_from_dict(repose.ReposeConfig, resolved["config"]) == repose.ReposeConfig(**SMALL, soil_rolling_friction=0.4)
+    assert on_disk["bond_law"] is None and on_disk["quasi_static"] is None and "film_stable_mass" not in on_disk  # (an empty lattice's)
+    assert on_disk["particle_steps_per_second"] > 0 and on_disk["node_steps_per_second"] is None
     assert high["max_soil_body_overlap_ratio"] < 0.1
     # the run is expected to stop by the time the tube has risen past the settled fill's top and the settle time has
     # passed (the announced time and the progress count to there): each of the three did, well before the planned end
@@ -66,6 +74,10 @@ def test_rolling_resistance_and_friction_steepen_the_heap(tmp_path, caplog):
     from mulchwarp.vtk import export_vtk
 
     run = read_run_usd(tmp_path / "high")
+    from mulchwarp.usd import describe_run
+
+    text = describe_run(tmp_path / "high")  # (inspect's USD lines: no lattice of zero nodes, no broken-bond count of it)
+    assert "film: none" in text and "nodes:" not in text and "broken at last frame" not in text and "soil: " in text
     assert run.soil_pos_m.shape[1] == high["particles"] + high["base_particles"] and run.node_pos_m.shape[1] == 0
     export_vtk(tmp_path / "high")
     assert sorted((tmp_path / "high" / "vtk").glob("soil_*.vtu")) and not sorted((tmp_path / "high" / "vtk").glob("frame_*.vtu"))
@@ -130,3 +142,56 @@ def test_a_sweep_trials_preparation_lines_carry_its_folder_name(tmp_path, monkey
     assert lines and all(line.startswith("[mu0.5_seed0] repose: filling the tube") for line in lines), lines
     assert lines[-1].startswith("[mu0.5_seed0] repose: filling the tube: done in ")
 
+
+
+def _changed(f):
+    """A value of film-only field ``f`` other than its default (valid or not: the film check comes first)."""
+    import dataclasses
+
+    d = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+    if isinstance(d, bool):
+        return not d
+    if isinstance(d, str):
+        return {"bond_law": "cohesive", "topology": "asymmetric", "stiffness_calibration": "lattice"}[f.name]
+    if isinstance(d, int):
+        return d + 1
+    if d is None:
+        return ((0.0, 1.0), (1.0, 2.0)) if f.name == "hardening_table" else 0.25
+    return 0.5 if math.isinf(d) else (0.5 * d if d else 0.1)
+
+
+def test_the_repose_test_refuses_every_film_input_and_offers_none_of_its_flags(tmp_path, capsys):
+    """The lifting-cylinder test has no film: each film input (lattice, material, bond law and its keys, the film's
+    pace, damping, self-contact and display width, the film-soil pair) is refused at any value but its default, by the
+    config (TOML, sweeps, fits, Python) and on the command line, naming the key and its flag, before anything runs; its
+    --help lists none of them (the film protocols all of theirs), and a run's config.resolved.json none either."""
+    import dataclasses
+
+    from mulchwarp.cli import build_parser, main
+    from mulchwarp.config import FILM_ONLY_FIELDS, FilmRunConfig, config_from_dict, film_only_fields
+    from mulchwarp.errors import InputError
+    from mulchwarp.protocols.pickup import PickupConfig
+    from mulchwarp.soilconfig import SoilFields
+
+    film = film_only_fields(repose.ReposeConfig)
+    assert len(film) > 30 and {f.name for f in film} == FILM_ONLY_FIELDS
+    # every bond-law key, every film-soil key and every film-group key but gravity (which the heap falls under) is one
+    assert {f.name for f in dataclasses.fields(FilmRunConfig) if f.metadata.get("group") in ("film", "law")} - FILM_ONLY_FIELDS == {"gravity_m_s2"}
+    assert {f.name for f in dataclasses.fields(SoilFields) if f.name.startswith("film_")} <= FILM_ONLY_FIELDS
+    for f in film:
+        with pytest.raises(InputError, match=rf"^{f.name}: the angle-of-repose test has no film"):
+            repose.ReposeConfig(**{f.name: _changed(f)})
+        PickupConfig(**{f.name: getattr(PickupConfig(), f.name)})  # (a film protocol takes the key)
+    assert repose.ReposeConfig(**SMALL) == config_from_dict(repose.ReposeConfig, dataclasses.asdict(repose.ReposeConfig(**SMALL)))
+    sub = next(a for a in build_parser()._actions if a.dest == "command").choices
+    flags = [f.metadata["flag"] for f in film if f.metadata.get("flag")] + ["--compression", "--tension-only"]
+    repose_help, pickup_help = sub["repose"].format_help(), sub["pickup"].format_help()
+    assert not [fl for fl in flags if fl in repose_help] and all(fl in pickup_help for fl in flags)
+    assert "--soil-friction" in repose_help and "--dt-s" in repose_help and "--gravity" in repose_help
+    for argv, named in ((["--spacing-mm", "0.5"], "(flag --spacing-mm)"), (["--bond-law", "cohesive"], "(flag --bond-law)"),
+                        (["--compression"], "compression: the angle-of-repose test has no film"),
+                        (["--compression", "--tension-only"], "exclude each other")):  # fmt: skip
+        assert main(["repose", *argv, "--out", str(tmp_path / "run")]) == 2
+        err = capsys.readouterr().err
+        assert named in err, err
+        assert not (tmp_path / "run").exists()

@@ -11,6 +11,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
+from mulchwarp.config import FILM_ONLY_FIELDS, film_only_fields
 from mulchwarp.fields import FLAG, HELP
 from mulchwarp.protocols import PROTOCOLS
 
@@ -66,6 +67,17 @@ def render() -> str:
     parts += ["## Film, bond laws and numerics (every protocol)", "", "| key (SI) | default | flag | meaning |", "|---|---|---|---|"]
     parts += [_row(f) for f in shared or []]
     parts += ["", "The tear test defaults `compression` to true (see docs/tear.md).", ""]
+    for name, protocol in PROTOCOLS.items():  # a protocol without a film refuses the film's keys (mulchwarp.config.FILM_ONLY_FIELDS)
+        reason = getattr(protocol.config_cls, "film_free", "")
+        if not reason:
+            continue
+        film = film_only_fields(protocol.config_cls)
+        kept = [f.name for f in shared or [] if f.name not in FILM_ONLY_FIELDS]
+        soil_film = [f.name for f in film if f.metadata.get("group") == "soil"]
+        parts += [f"`mulchwarp {name}`: {reason}. Of the table above it reads only {', '.join(f'`{k}`' for k in kept)}, and it refuses "
+                  f"every other key of it at any value but its default (an error names the key, so that no setting is silently "
+                  f"ignored); the same holds for the soil table's film keys {', '.join(f'`{k}`' for k in soil_film)}. Its `--help` lists "
+                  "none of their flags.", ""]  # fmt: skip
     return "\n".join(parts)
 
 

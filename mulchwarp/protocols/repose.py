@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -41,7 +42,9 @@ FIT_RANGE = (0.2, 0.8)  # of the heap's radius: the flank fitted for the angle
 
 @dataclasses.dataclass(frozen=True)
 class ReposeConfig(SoilFields, FilmRunConfig):
-    """Lifting-cylinder angle-of-repose inputs (SI)."""
+    """Lifting-cylinder angle-of-repose inputs (SI). There is no film: its inputs are refused (``film_free``)."""
+
+    film_free: ClassVar[str] = "the angle-of-repose test has no film"
 
     cylinder_diameter_m: float = param(0.03, "--cylinder-mm", MM, "inner diameter of the tube [mm] (default 30)", kind="positive",
                                        group="protocol")  # fmt: skip
@@ -53,7 +56,7 @@ class ReposeConfig(SoilFields, FilmRunConfig):
     settle_time_s: float = param(0.3, "--settle-ms", MM, "most time for the heap to come to rest after the tube cleared it [ms] (default 300)",
                                  kind="positive", group="protocol")  # fmt: skip
     speedup: float = param(1.0, "--speedup", 1.0, "speed-up of the lift (default 1)", kind="positive", group="numerics")
-    gravity_m_s2: float = param(9.81, "--gravity", 1.0, "gravity along -z [m/s^2] (default 9.81)", kind="positive", group="film")
+    gravity_m_s2: float = param(9.81, "--gravity", 1.0, "gravity along -z [m/s^2] (default 9.81)", kind="positive", group="protocol")
     frames: int = param(200, "--frames", None, "output rows in curve.csv (default 200)", kind="int", group="numerics")
 
     def __post_init__(self):
