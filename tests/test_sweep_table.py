@@ -68,3 +68,31 @@ def test_the_cli_refuses_a_target_it_does_not_plot(tmp_path, capsys):
     assert table.main([str(csv), "--x", "mu", "--y", "angle_deg", "--over", "seed", "--out", str(tmp_path / "p.png")]) == 2
     assert "also differ in ['mur']" in capsys.readouterr().err
     assert table.main([str(csv), "--x", "mu", "--series", "mur", "--y", "angle_deg", "--over", "seed", "--out", str(tmp_path / "p.png")]) == 0
+
+
+def test_a_coarse_and_a_fine_sweep_read_as_one_curve(tmp_path, capsys):
+    """Two results.csv of one protocol: their finished trials together, a trial both hold (the same hash) once, so the
+    fine sweep's points sit between the coarse one's and a shared point is not counted twice; a parameter only one of
+    them varies (or has) is refused for --over, as within one file."""
+    head = "trial,folder,mu,mur,seed,status,message,wall_s,angle_deg\n"
+    coarse, fine = tmp_path / "coarse.csv", tmp_path / "fine.csv"
+    coarse.write_text(head + "a,a,0.5,0.0,0,separated,,1,18\nb,b,0.5,0.0,1,separated,,1,20\nc,c,0.5,0.1,0,separated,,1,26\n"
+                      "d,d,0.5,0.1,1,separated,,1,24\n")  # fmt: skip
+    fine.write_text(head + "e,e,0.5,0.05,0,separated,,1,23\nf,f,0.5,0.05,1,separated,,1,25\nc,c,0.5,0.1,0,separated,,1,26\n"
+                    "g,g,0.5,0.2,0,failed,diverged,1,\n")  # fmt: skip
+    argv = ["--x", "mur", "--y", "angle_deg", "--over", "seed", "--target", "angle_deg=21.5", "--out", str(tmp_path / "p.png")]
+    assert table.main([str(coarse), str(fine), *argv]) == 0
+    out = capsys.readouterr().out
+    assert "| 0.05 | 2 | 24 | 1.414 |" in out and "| 0.1 | 2 | 25 | 1.414 |" in out and "| 0 | 2 | 19 | 1.414 |" in out  # c once
+    assert "| 0.2 |" not in out  # the failed trial left out
+    # 21.5 deg: between mu_r 0 (19) and the fine sweep's 0.05 (24), at 0.025; the coarse sweep alone says 0.0417
+    assert "angle_deg 21.5 at mur 0.025 (" in out
+    assert table.main([str(coarse), *argv]) == 0 and "angle_deg 21.5 at mur 0.0417 (" in capsys.readouterr().out
+    other = tmp_path / "other.csv"  # a sweep of another friction: its mu would be pooled with the first's
+    other.write_text("trial,folder,mu,mur,seed,status,message,wall_s,angle_deg\nh,h,0.8,0.05,0,separated,,1,24\n")
+    assert table.main([str(coarse), str(other), *argv]) == 2
+    assert "also differ in ['mu']" in capsys.readouterr().err
+    extra = tmp_path / "extra.csv"  # a sweep that also varies a parameter the coarse one left at its default
+    extra.write_text("trial,folder,mu,mur,rest,seed,status,message,wall_s,angle_deg\ni,i,0.5,0.05,0.3,0,separated,,1,24\n")
+    assert table.main([str(coarse), str(extra), *argv]) == 2
+    assert "also differ in ['rest']" in capsys.readouterr().err

@@ -14,6 +14,9 @@ where the curves one standard error of the mean above and below it do)::
 
     python tools/sweep_table.py /tmp/sweep_repose/results.csv --x soil_rolling_friction --series soil_friction \
         --y angle_deg --over seed --target angle_deg=30 --out docs/img/repose_calibration.png
+
+Several results.csv of one protocol read as one (a coarse sweep and a finer one between its points; a trial in both
+counts once): ``python tools/sweep_table.py COARSE/results.csv FINE/results.csv --x ... --over seed``.
 """
 
 from __future__ import annotations
@@ -29,6 +32,26 @@ DONE = ("separated", "max_elongation")
 def read_results(path: Path) -> list:
     with open(path, newline="") as fh:
         return [r for r in csv.DictReader(fh) if r.get("status") in DONE]
+
+
+def swept_parameters(path: Path) -> list:
+    """The parameters a results.csv varies: its columns between "folder" and "status" (the sweep tool writes them so)."""
+    with open(path, newline="") as fh:
+        names = next(csv.reader(fh), [])
+    return names[names.index("folder") + 1 : names.index("status")] if {"folder", "status"} <= set(names) else []
+
+
+def merge_results(tables: list) -> list:
+    """The finished rows of several results.csv (a coarse sweep and a finer one of the same protocol), each trial once:
+    the sweep tool names a trial by a hash of its protocol and whole config, so one met twice is the same run."""
+    seen, out = set(), []
+    for rows in tables:
+        for r in rows:
+            key = r.get("trial") or id(r)
+            if key not in seen:
+                seen.add(key)
+                out.append(r)
+    return out
 
 
 def _num(v):
@@ -158,7 +181,8 @@ def plot(rows: list, x: str, series: str | None, ys: list, out: Path) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("results", type=Path, help="a sweep's results.csv")
+    p.add_argument("results", type=Path, nargs="+", help="a sweep's results.csv, or several of the same protocol (a coarse sweep and a "
+                   "finer one: their finished trials together, each once)")  # fmt: skip
     p.add_argument("--x", required=True, help="the parameter on the x axis")
     p.add_argument("--series", help="one line per value of this parameter")
     p.add_argument("--y", required=True, help="comma-separated responses")
@@ -167,15 +191,23 @@ def main(argv=None) -> int:
     p.add_argument("--target", metavar="Y=VALUE", action="append", default=[],
                    help="print where each series' mean curve of Y crosses VALUE (with --over: and its standard-error range)")
     args = p.parse_args(argv)
-    if not args.results.is_file():
-        print(f"sweep_table: {args.results} does not exist", file=sys.stderr)
-        return 2
-    rows = read_results(args.results)
+    for path in args.results:
+        if not path.is_file():
+            print(f"sweep_table: {path} does not exist", file=sys.stderr)
+            return 2
     ys = [y.strip() for y in args.y.split(",") if y.strip()]
-    missing = [c for c in [args.x, args.series, *ys] if c and rows and c not in rows[0]]
-    if missing:
-        print(f"sweep_table: {args.results} has no column {missing}; it has {list(rows[0])}", file=sys.stderr)
-        return 2
+    tables = []
+    for path in args.results:
+        rows = read_results(path)
+        missing = [c for c in [args.x, args.series, *ys] if c and rows and c not in rows[0]]
+        if missing:
+            print(f"sweep_table: {path} has no column {missing}; it has {list(rows[0])}", file=sys.stderr)
+            return 2
+        if args.over and rows and args.over not in rows[0]:
+            print(f"sweep_table: {path} has no column {args.over!r} to merge over", file=sys.stderr)
+            return 2
+        tables.append(rows)
+    rows = merge_results(tables)
     targets = []
     for t in args.target:
         name, _, value = t.partition("=")
@@ -183,13 +215,9 @@ def main(argv=None) -> int:
             print(f"sweep_table: --target {t!r} must be Y=VALUE with Y one of --y ({', '.join(ys)})", file=sys.stderr)
             return 2
         targets.append((name, _num(value)))
-    if args.over and rows and args.over not in rows[0]:
-        print(f"sweep_table: {args.results} has no column {args.over!r} to merge over", file=sys.stderr)
-        return 2
-    if args.over and rows:  # results.csv has the varied parameters between "folder" and "status": merge over one only
-        names = list(rows[0])
-        params = names[names.index("folder") + 1 : names.index("status")] if {"folder", "status"} <= set(names) else []
-        others = [c for c in params if c not in (args.x, args.series, args.over) and len({r[c] for r in rows}) > 1]
+    if args.over and rows:  # merge over one column only: any other swept parameter (in any of the files) must not vary
+        params = list(dict.fromkeys(c for path in args.results for c in swept_parameters(path)))
+        others = [c for c in params if c not in (args.x, args.series, args.over) and len({r.get(c, "") for r in rows}) > 1]
         if others:
             print(f"sweep_table: the trials also differ in {others}: --over {args.over} would average them together; "
                   f"give one as --series, or a results.csv of one value of it", file=sys.stderr)  # fmt: skip
@@ -203,7 +231,7 @@ def main(argv=None) -> int:
     print(table(rows, columns))
     for name, value in targets:
         print("\n".join(target_lines(rows, args.x, args.series, name, value)))
-    plot(rows, args.x, args.series, ys, args.out or args.results.with_name("study.png"))
+    plot(rows, args.x, args.series, ys, args.out or args.results[0].with_name("study.png"))
     return 0
 
 
