@@ -43,6 +43,9 @@ log = logging.getLogger(__name__)
 
 BASE_COLUMNS = ("time_s", "displacement_m", "elongation", "force_N", "force_anchor_N", "broken_bonds")
 ENERGY_COLUMNS = ("kinetic_energy_J", "elastic_energy_J")
+# the soil's columns about the film: a model without a film writes none of them
+SOIL_FILM_COLUMNS = ("soil_film_force_x_N", "soil_film_force_y_N", "soil_film_force_z_N", "soil_film_normal_force_N", "soil_film_overlap_ratio",
+                     "film_stable_mass_node_steps", "film_stable_mass_max_ratio")  # fmt: skip
 STIFFNESS_WINDOW = (0.002, 0.02)  # elongation range of the initial-stiffness fit
 WARN_STEPS = 1e8  # more steps than this: a warning before stepping
 MAX_STEPS = 1e9  # more steps than this: refused unless force=True
@@ -436,19 +439,27 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
     steps_per_frame = max(1, int(round(total_steps / max(1, spec.frame_count))))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    body_columns = [f"{b}_{q}" for b in model.body_names for q in ("force_x_N", "force_y_N", "force_z_N", "torque_x_N_m",
-                                                                   "torque_y_N_m", "torque_z_N_m", "contacts")]  # fmt: skip
-    if model.bodies is not None:
-        body_columns.append("max_penetration_m")
+    # per body the film's force and torque on it and its film contacts (a film's columns: the film's largest penetration
+    # of the bodies, the layers' overlap, the film-soil force and overlap, the film's stable-mass counts, energies and
+    # load pace); with a soil, per body the soil's force, and the soil's energy, speed and largest overlaps / radius
+    film = model.node_count > 0  # a model without a film (the repose test's) writes none of the film's columns
     self_contact = any(c.name == "self_contact" for c in solver.constraints)
-    if self_contact:
-        body_columns.append("self_overlap_m")  # largest overlap of the film's layers (thickness - distance)
-    if model.soil is not None:  # per body the soil's force on it; the soil's energy, speed and largest overlaps / radius
-        body_columns += [f"{b}_soil_force_{a}_N" for b in model.body_names for a in "xyz"]
-        body_columns += ["soil_film_force_x_N", "soil_film_force_y_N", "soil_film_force_z_N", "soil_film_normal_force_N", "soil_kinetic_energy_J",
-                         "soil_max_speed_m_s", "soil_body_overlap_ratio", "soil_film_overlap_ratio", "soil_pair_overlap_ratio",
-                         "film_stable_mass_node_steps", "film_stable_mass_max_ratio"]  # fmt: skip
-    columns = [*BASE_COLUMNS, *spec.columns.keys(), *body_columns, *ENERGY_COLUMNS, "load_pace"]
+    columns = [*BASE_COLUMNS, *spec.columns.keys()]
+    if film:
+        columns += [f"{b}_{q}" for b in model.body_names for q in ("force_x_N", "force_y_N", "force_z_N", "torque_x_N_m",
+                                                                   "torque_y_N_m", "torque_z_N_m", "contacts")]  # fmt: skip
+        if model.bodies is not None:
+            columns.append("max_penetration_m")
+        if self_contact:
+            columns.append("self_overlap_m")  # largest overlap of the film's layers (thickness - distance)
+    if model.soil is not None:
+        columns += [f"{b}_soil_force_{a}_N" for b in model.body_names for a in "xyz"]
+        columns += [c for c in ("soil_film_force_x_N", "soil_film_force_y_N", "soil_film_force_z_N", "soil_film_normal_force_N",
+                                "soil_kinetic_energy_J", "soil_max_speed_m_s", "soil_body_overlap_ratio", "soil_film_overlap_ratio",
+                                "soil_pair_overlap_ratio", "film_stable_mass_node_steps", "film_stable_mass_max_ratio")
+                    if film or c not in SOIL_FILM_COLUMNS]  # fmt: skip
+    if film:
+        columns += [*ENERGY_COLUMNS, "load_pace"]
     usd_every = max(1, int(spec.usd_every), int(math.ceil(max(1, spec.frame_count) / usd_frames_within(model, spec.usd_budget_mb))))
     frame_time_s = steps_per_frame * dt * usd_every
     stop_rule = spec.stop_rule or clamps_separated
@@ -514,21 +525,27 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
                     for b in model.body_names:
                         hold = hold - meas.body_force_N[b]
                     anchor_force = float(-np.dot(hold, direction))
-            bodies = []
+            values = dict(zip(BASE_COLUMNS, (meas.time_s, lp.disp, elong, force, anchor_force, nbroken)))
+            values.update((name, float(fn(ctx))) for name, fn in spec.columns.items())
             for b in model.body_names:
-                bodies += [*meas.body_force_N[b].tolist(), *meas.body_torque_N_m[b].tolist(), meas.body_contacts[b]]
+                values.update(zip((f"{b}_force_x_N", f"{b}_force_y_N", f"{b}_force_z_N"), meas.body_force_N[b].tolist()))
+                values.update(zip((f"{b}_torque_x_N_m", f"{b}_torque_y_N_m", f"{b}_torque_z_N_m"), meas.body_torque_N_m[b].tolist()))
+                values[f"{b}_contacts"] = meas.body_contacts[b]
             if model.bodies is not None:
-                bodies.append(meas.max_penetration_m)
+                values["max_penetration_m"] = meas.max_penetration_m
             if self_contact:
-                bodies.append(meas.self_overlap_m)
+                values["self_overlap_m"] = meas.self_overlap_m
             if meas.soil is not None:
                 so = meas.soil
                 for b in model.body_names:
-                    bodies += so["body_force_N"][b].tolist()
-                bodies += [*np.asarray(so["film_force_N"]).tolist(), so["film_normal_force_N"], so["kinetic_energy_J"], so["max_speed_m_s"], so["max_body_overlap_ratio"],
-                           so["max_film_overlap_ratio"], so["max_pair_overlap_ratio"], so["stable_mass_node_steps"], so["stable_mass_max_ratio"]]  # fmt: skip
-            ctx.row = [meas.time_s, lp.disp, elong, force, anchor_force, nbroken, *(float(fn(ctx)) for fn in spec.columns.values()),
-                       *bodies, meas.kinetic_energy_J, meas.elastic_energy_J, pacer.factor]  # fmt: skip
+                    values.update(zip((f"{b}_soil_force_x_N", f"{b}_soil_force_y_N", f"{b}_soil_force_z_N"), so["body_force_N"][b].tolist()))
+                values.update(zip(("soil_film_force_x_N", "soil_film_force_y_N", "soil_film_force_z_N"), np.asarray(so["film_force_N"]).tolist()))
+                values.update(soil_film_normal_force_N=so["film_normal_force_N"], soil_kinetic_energy_J=so["kinetic_energy_J"],
+                              soil_max_speed_m_s=so["max_speed_m_s"], soil_body_overlap_ratio=so["max_body_overlap_ratio"],
+                              soil_film_overlap_ratio=so["max_film_overlap_ratio"], soil_pair_overlap_ratio=so["max_pair_overlap_ratio"],
+                              film_stable_mass_node_steps=so["stable_mass_node_steps"], film_stable_mass_max_ratio=so["stable_mass_max_ratio"])  # fmt: skip
+            values.update(kinetic_energy_J=meas.kinetic_energy_J, elastic_energy_J=meas.elastic_energy_J, load_pace=pacer.factor)
+            ctx.row = [values[c] for c in columns]
             rows.append(ctx.row)
             lp.peak_force = max(lp.peak_force, force)
             ctx.peak_force_N = lp.peak_force

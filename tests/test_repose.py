@@ -60,6 +60,10 @@ def test_rolling_resistance_and_friction_steepen_the_heap(tmp_path, caplog):
     assert config_from_dict(repose.ReposeConfig, resolved["config"]) == repose.ReposeConfig(**SMALL, soil_rolling_friction=0.4)
     assert on_disk["bond_law"] is None and on_disk["quasi_static"] is None and "film_stable_mass" not in on_disk  # (an empty lattice's)
     assert on_disk["particle_steps_per_second"] > 0 and on_disk["node_steps_per_second"] is None
+    header = (tmp_path / "high" / "curve.csv").read_text().splitlines()[0].split(",")
+    film_columns = {"tube_force_z_N", "tube_contacts", "max_penetration_m", "soil_film_force_z_N", "soil_film_overlap_ratio",
+                    "film_stable_mass_node_steps", "kinetic_energy_J", "elastic_energy_J", "load_pace"}  # (zeros: the tube's drag is the soil's)
+    assert not film_columns & set(header) and {"tube_soil_force_z_N", "soil_body_overlap_ratio", "heap_height_m"} <= set(header)
     assert high["max_soil_body_overlap_ratio"] < 0.1
     # the run is expected to stop by the time the tube has risen past the settled fill's top and the settle time has
     # passed (the announced time and the progress count to there): each of the three did, well before the planned end
