@@ -28,7 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     for name, protocol in PROTOCOLS.items():
         p = sub.add_parser(name, help=protocol.help, description=f"Virtual {protocol.title}")
-        add_film_arguments(p, protocol.config_cls)
+        add_film_arguments(p, protocol.config_cls, protocol.reference_help)
     p = sub.add_parser("resume", help="go on with a killed or interrupted run from its last checkpoint, as if it never stopped")
     p.add_argument("path", help="the run folder (its resume.ckpt.npz)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or progress lines")

@@ -76,12 +76,13 @@ def _metavar(flag: str, parse) -> str:
     return "VALUE" if parse in (POS, NONNEG, ANY) else "X,Y;X,Y"
 
 
-def add_film_arguments(parser: argparse.ArgumentParser, config_cls) -> None:
+def add_film_arguments(parser: argparse.ArgumentParser, config_cls,
+                       reference_help: str = "measured curve (displacement_m or displacement_mm, force_N) to overlay") -> None:
     """Add the flags of every field of ``config_cls`` that declares one, and --config/--out/--reference/--no-usd/--no-pictures/--quiet."""
     parser.add_argument("--config", metavar="FILE.toml", help="TOML config (SI keys or unit-suffixed keys); flags override it")
     parser.add_argument("--out", metavar="DIR", help="run folder (default: a new folder under runs/); must be new or empty")
     parser.add_argument("--overwrite", action="store_true", help="reuse a non-empty --out folder, removing the previous run's files first")
-    parser.add_argument("--reference", metavar="CSV", help="measured curve (displacement_m or displacement_mm, force_N) to overlay")
+    parser.add_argument("--reference", metavar="CSV", help=reference_help)
     parser.add_argument("--no-usd", action="store_true", help="do not write the USD file")
     parser.add_argument("--no-pictures", action="store_true", help="draw no pictures (`mulchwarp replot` draws them later)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or progress lines")

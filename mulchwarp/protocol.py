@@ -789,7 +789,7 @@ def run_and_report(protocol, setup: ProtocolSetup, out_dir=None, reference=None,
     ``checkpoint_every_s``: wall seconds between the run's checkpoints (``mulchwarp resume`` goes on from the last;
     0: at every row; None: none).
     """
-    ref = read_reference(reference) if reference is not None else None
+    ref = protocol.load_reference(reference) if reference is not None else None
     if checkpoint_every_s is not None:
         check_every_s(checkpoint_every_s)
     size = check_run_size(setup.spec, force=force)

@@ -14,6 +14,10 @@ from mulchwarp.protocols import pickup
 DEPTHS_MM = (2.0, 5.0, 7.5)
 
 
+def MEASURED_DRAFT(x_mm: float) -> float:  # noqa: N802 - a measured draft [N] over the travel (the --reference of the 5 mm run)
+    return 0.1 + 0.002 * x_mm
+
+
 @pytest.fixture(autouse=True)
 def _cache(tmp_path_factory, monkeypatch):
     monkeypatch.setenv("MULCHWARP_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "mulchwarp-cache"))
@@ -25,13 +29,14 @@ def depth_runs(tmp_path_factory):
     mp = pytest.MonkeyPatch()
     mp.setenv("MULCHWARP_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "mulchwarp-cache"))
     out = tmp_path_factory.mktemp("pickup")
+    (out / "draft.csv").write_text("displacement_mm,force_N\n" + "".join(f"{x:g},{MEASURED_DRAFT(x)!r}\n" for x in range(0, 61, 3)))
     runs = {}
     try:
         for d in DEPTHS_MM:
             full = d == 5.0
             cfg = pickup.PickupConfig(preview=True, frames=40, working_depth_m=d * 1e-3)
             runs[d] = (out / f"d{d:g}", pickup.run(cfg, out_dir=out / f"d{d:g}", progress=False, write_usd=full, animate=full,
-                                                   pictures=full))  # fmt: skip
+                                                   pictures=full, reference=out / "draft.csv" if full else None))  # fmt: skip
     finally:
         mp.undo()
     return runs
@@ -57,6 +62,22 @@ def test_preview_run_folder_and_mass_bookkeeping(depth_runs):
 
     kinds = {e.kind for e in entries(cache_dir())}
     assert {"pickup", "pickup_base"} <= kinds and "pickup_twin" not in kinds
+
+
+def test_a_measured_draft_is_compared_and_drawn(depth_runs):
+    """--reference on a pickup: a measured draft against the tool's travel, compared with the run's draft (its peak, the
+    rms difference over the travel both cover, linear between the measured points), and no elongation at break (a
+    pass is not a break test)."""
+    folder, summary = depth_runs[5.0]
+    ref = summary["reference"]
+    rows = np.genfromtxt(folder / "curve.csv", delimiter=",", names=True)
+    d, draft = rows["displacement_m"], rows["tine_draft_N"]
+    assert ref["peak_force_N"] == pytest.approx(MEASURED_DRAFT(60.0), rel=1e-12)
+    assert ref["peak_force_difference_N"] == pytest.approx(draft.max() - MEASURED_DRAFT(60.0), abs=1e-6)  # (curve.csv: 9 digits)
+    grid = np.linspace(max(d.min(), 0.0), min(d.max(), 0.06), 200)
+    want = np.sqrt(np.mean((np.interp(grid, d, draft) - (0.1 + 0.002 * grid * 1e3)) ** 2))
+    assert ref["rms_force_error_N"] == pytest.approx(want, rel=1e-5) and "elongation_at_break" not in ref
+    assert json.loads((folder / "summary.json").read_text())["reference"] == ref and (folder / "curve.png").is_file()
 
 
 @pytest.mark.parametrize("depth", DEPTHS_MM)

@@ -31,8 +31,18 @@ def test_the_fit_recovers_the_angle_of_a_cone():
     assert fit["angle_deg"] == pytest.approx(30.0, abs=2.0)
 
 
-def _angle(tmp_path, name, usd=False, **kw):
-    return repose.run(repose.ReposeConfig(**SMALL, **kw), out_dir=tmp_path / name, progress=False, write_usd=usd)
+def _angle(tmp_path, name, usd=False, reference=None, **kw):
+    return repose.run(repose.ReposeConfig(**SMALL, **kw), out_dir=tmp_path / name, progress=False, write_usd=usd, reference=reference)
+
+
+MEASURED_DEG = 28.0  # a measured heap (mm): a straight flank of 28 deg from 9 mm high on the axis to its toe, then the plate
+
+
+def _measured_profile(path):
+    r = np.linspace(0.0, 24.0, 25)
+    h = np.maximum(9.0 - r * math.tan(math.radians(MEASURED_DEG)), 0.0)
+    path.write_text("radius_mm,height_mm\n" + "".join(f"{float(a)!r},{float(b)!r}\n" for a, b in zip(r, h)))
+    return path
 
 
 def test_rolling_resistance_and_friction_steepen_the_heap(tmp_path, caplog):
@@ -42,7 +52,7 @@ def test_rolling_resistance_and_friction_steepen_the_heap(tmp_path, caplog):
     less far (the same order for seeds 0, 1 and 2, by 0.9-4.3 mm of height and 0.7-1.7 mm of mean distance). The
     angle's own trend is measured at full size (docs/soil.md: the 30 mm tube, 921 grains)."""
     low = _angle(tmp_path, "low", soil_rolling_friction=0.05)
-    high = _angle(tmp_path, "high", usd=True, soil_rolling_friction=0.4)
+    high = _angle(tmp_path, "high", usd=True, reference=_measured_profile(tmp_path / "heap.csv"), soil_rolling_friction=0.4)
     slippery = _angle(tmp_path, "slippery", soil_friction=0.1, soil_rolling_friction=0.4)
     assert high["status"] == "separated" and ("at rest" in high["message"] or "after the tube cleared" in high["message"])  # it stopped
     run_out = "mean_grain_radius_from_axis_m"
@@ -60,6 +70,17 @@ def test_rolling_resistance_and_friction_steepen_the_heap(tmp_path, caplog):
     assert config_from_dict(repose.ReposeConfig, resolved["config"]) == repose.ReposeConfig(**SMALL, soil_rolling_friction=0.4)
     assert on_disk["bond_law"] is None and on_disk["quasi_static"] is None and "film_stable_mass" not in on_disk  # (an empty lattice's)
     assert on_disk["particle_steps_per_second"] > 0 and on_disk["node_steps_per_second"] is None
+    # --reference: the measured heap's angle by the same fit (a straight flank: exactly its angle), and the differences
+    ref = high["reference"]
+    assert ref["angle_deg"] == pytest.approx(MEASURED_DEG, abs=1e-9) and ref["heap_height_m"] == pytest.approx(9e-3, rel=1e-12)
+    assert ref["angle_difference_deg"] == pytest.approx(high["angle_deg"] - MEASURED_DEG, abs=1e-9)
+    assert ref["heap_height_difference_m"] == pytest.approx(high["heap_height_m"] - 9e-3, abs=1e-12)
+    rc, top = np.array(high["profile_r_m"]), np.array([np.nan if v is None else v for v in high["profile_top_m"]])
+    both = np.isfinite(top) & (rc <= 24e-3)
+    r_mm = np.linspace(0.0, 24.0, 25)  # the measured points, straight between them
+    measured = np.interp(rc[both], r_mm * 1e-3, np.maximum(9.0 - r_mm * math.tan(math.radians(MEASURED_DEG)), 0.0) * 1e-3)
+    assert ref["rms_height_difference_m"] == pytest.approx(float(np.sqrt(np.mean((top[both] - measured) ** 2))), rel=1e-9)
+    assert on_disk["reference"]["angle_deg"] == ref["angle_deg"] and "measured profile heap.csv: 28.0 deg" in repose.format_summary(high)
     header = (tmp_path / "high" / "curve.csv").read_text().splitlines()[0].split(",")
     film_columns = {"tube_force_z_N", "tube_contacts", "max_penetration_m", "soil_film_force_z_N", "soil_film_overlap_ratio",
                     "film_stable_mass_node_steps", "kinetic_energy_J", "elastic_energy_J", "load_pace"}  # (zeros: the tube's drag is the soil's)
@@ -164,6 +185,11 @@ def _changed(f):
     return 0.5 if math.isinf(d) else (0.5 * d if d else 0.1)
 
 
+def _csv(path, text: str) -> str:
+    path.write_text(text)
+    return str(path)
+
+
 def test_the_repose_test_refuses_every_film_input_and_offers_none_of_its_flags(tmp_path, capsys):
     """The lifting-cylinder test has no film: each film input (lattice, material, bond law and its keys, the film's
     pace, damping, self-contact and display width, the film-soil pair) is refused at any value but its default, by the
@@ -194,7 +220,12 @@ def test_the_repose_test_refuses_every_film_input_and_offers_none_of_its_flags(t
     assert "--soil-friction" in repose_help and "--dt-s" in repose_help and "--gravity" in repose_help
     for argv, named in ((["--spacing-mm", "0.5"], "(flag --spacing-mm)"), (["--bond-law", "cohesive"], "(flag --bond-law)"),
                         (["--compression"], "compression: the angle-of-repose test has no film"),
-                        (["--compression", "--tension-only"], "exclude each other")):  # fmt: skip
+                        (["--compression", "--tension-only"], "exclude each other"),
+                        (["--reference", _csv(tmp_path / "curve.csv", "displacement_mm,force_N\n0,0\n1,1\n2,1.5\n3,0\n")],
+                         "radius_m (or radius_mm) and height_m (or height_mm)"),  # the other protocols' force curve, not a heap
+                        (["--reference", _csv(tmp_path / "flat.csv", "radius_mm,height_mm\n0,0\n1,0\n2,0\n3,0\n")], "no height above 0"),
+                        (["--reference", _csv(tmp_path / "short.csv", "radius_mm,height_mm\n0,3\n1,2\n2,1\n")], "at least 4 data rows"),
+                        (["--reference", _csv(tmp_path / "inside.csv", "radius_mm,height_mm\n-1,3\n0,3\n1,2\n2,1\n")], "radius must be >= 0")):  # fmt: skip
         assert main(["repose", *argv, "--out", str(tmp_path / "run")]) == 2
         err = capsys.readouterr().err
         assert named in err, err

@@ -204,7 +204,7 @@ def test_a_run_whose_reference_curve_is_gone_resumes_with_a_warning(tmp_path, mo
     with caplog.at_level("WARNING", logger="mulchwarp"):
         summary = resume(tmp_path / "b", progress=False, checkpoint_every_s=0)
     assert summary["status"] == "separated" and summary["resumed_at_steps"]
-    assert any("reference curve" in r.getMessage() and "is gone" in r.getMessage() for r in caplog.records)
+    assert any(f"reference {ref} is gone" in r.getMessage() for r in caplog.records)
 
 
 def test_a_sweep_trial_whose_checkpoint_cannot_go_on_runs_again_from_its_start(tmp_path, monkeypatch):

@@ -41,6 +41,10 @@ class Protocol:
         write_pictures: (setup, result, summary, out) -> None.
         format_summary: summary -> a few lines for the terminal.
         animation_view: the view of ``--animate``'s GIF: "top" (x-y), "side" (x-z) or "front" (y-z).
+        read_reference: path -> the measured reference ``--reference`` gives (checked before the run; ``summarize``
+            and ``write_pictures`` compare with it); None: a force-displacement curve
+            (:func:`mulchwarp.reference.read_reference`).
+        reference_help: what ``--reference`` takes, for ``--help``.
     """
 
     name: str
@@ -52,6 +56,14 @@ class Protocol:
     write_pictures: Callable
     format_summary: Callable
     animation_view: str = "top"
+    read_reference: Callable | None = None
+    reference_help: str = "measured curve (displacement_m or displacement_mm, force_N) to overlay"
+
+    def load_reference(self, path):
+        """The measured reference in ``path``, read by this protocol's reader (an InputError if it is not one)."""
+        from ..reference import read_reference
+
+        return (self.read_reference or read_reference)(path)
 
     def run(self, config=None, out_dir=None, reference=None, write_usd: bool = True, progress=None, overwrite: bool = False,
             force: bool = False, animate: bool = False, checkpoint_every_s: float | None = DEFAULT_CHECKPOINT_EVERY_S,
@@ -117,7 +129,7 @@ def replot(run_dir, animate: bool = False) -> Path:
     Needs config.resolved.json and curve.csv; summary.json and the USD file are optional
     (a killed or ``--no-usd`` run): without a USD the pictures that need frames are skipped.
     """
-    from ..protocol import common_summary, load_result, read_reference, with_contact_check
+    from ..protocol import common_summary, load_result, with_contact_check
     from ..jsonio import write_json_atomic
 
     run_dir = Path(run_dir)
@@ -133,7 +145,7 @@ def replot(run_dir, animate: bool = False) -> Path:
             summary = None
     result = load_result(run_dir, summary)
     ref_file = (summary or {}).get("reference", {}).get("file")
-    ref = read_reference(ref_file) if ref_file and Path(ref_file).exists() else None
+    ref = protocol.load_reference(ref_file) if ref_file and Path(ref_file).exists() else None
     if summary is None or summary.get("postprocessing") != "done":
         # warn=False: the protocol's own summarize says the warnings that apply to it (a repose or a pickup has no
         # clamp forces to compare at small strain)
@@ -185,7 +197,6 @@ def resume(run_dir, progress=None, checkpoint_every_s: float | None = DEFAULT_CH
     """
     from ..jsonio import strict_json
     from ..protocol import finish_run, resolved_inputs
-    from ..reference import read_reference
     from ..resume import CHECKPOINT_NAME, RunCheckpointer, check_every_s, code_fingerprint, read_meta, read_resume
     from ..runfolder import lock, unlock
 
@@ -206,9 +217,9 @@ def resume(run_dir, progress=None, checkpoint_every_s: float | None = DEFAULT_CH
     lock(run_dir)  # before the (maybe long) build: a run still alive in this folder is refused at once
     try:
         ref_file = options.get("reference")
-        ref = read_reference(ref_file) if ref_file and Path(ref_file).exists() else None
+        ref = protocol.load_reference(ref_file) if ref_file and Path(ref_file).exists() else None
         if ref_file and ref is None:
-            log.warning("the run's reference curve %s is gone; the resumed run's summary does not compare with it", ref_file)
+            log.warning("the run's reference %s is gone; the resumed run's summary does not compare with it", ref_file)
         setup = _build_run(protocol, run_dir, resolved, build_log)
         rebuilt = strict_json(resolved_inputs(protocol, setup))
         if rebuilt != resolved and not force:

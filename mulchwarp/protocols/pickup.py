@@ -45,7 +45,7 @@ from ..errors import InputError, require_finite_positive, require_int_range, req
 from ..fields import MM, param
 from ..film import Film, aged_film, rectangle_film
 from ..outputs import _pyplot, pick_frames, plot_morphology, save_figure
-from ..protocol import ProtocolSetup, ProtocolSpec, common_summary, intact_components
+from ..protocol import ProtocolSetup, ProtocolSpec, common_summary, compare_reference, intact_components
 from ..soilconfig import FILM_SUBSTEPS_MAX, SoilFields
 from . import Protocol, register
 
@@ -634,6 +634,9 @@ def summarize(setup, result, resolved: dict, reference, out: Path) -> dict:
                  "weibull_modulus": cfg.weibull_modulus,
                  "area_removed_fraction": max(0.0, 1.0 - float(setup.film.facet_area_m2.sum()) / (cfg.geometry()["film_length_m"] * cfg.geometry()["film_width_m"]))},
     }  # fmt: skip
+    if reference is not None:  # a measured draft against the tool's travel (a soil-bin test's curve): peak and rms difference
+        summary["reference"] = compare_reference(reference, result.column("displacement_m"), draft, float(scene.get("travel_m", 1.0)),
+                                                 breaks=False)  # fmt: skip
     return summary
 
 
@@ -671,6 +674,9 @@ def write_pictures(setup, result, summary: dict, out: Path, reference=None) -> N
     fig, (a, b) = plt.subplots(2, 1, figsize=(7, 5), sharex=True)
     a.plot(t * 1e3, result.column("tine_draft_N"), label="draft (film + soil)")
     a.plot(t * 1e3, result.column("tine_vertical_N"), label="vertical")
+    if reference is not None:  # the measured draft against the travel, drawn at the time the tool had travelled as far
+        speed = setup.config.speed_m_s * setup.config.speedup  # (curve.csv's displacement_m is the time x this speed)
+        a.plot(reference.displacement_m / speed * 1e3, reference.force_N, "k--", lw=1, label=f"measured draft ({Path(reference.path).name})")
     a.set_ylabel("tine force [N]")
     a.legend(fontsize=8)
     b.plot(t * 1e3, result.column("film_lifted_fraction"), color="tab:green", label="film mass lifted")
@@ -728,6 +734,8 @@ PROTOCOL = register(
         write_pictures=write_pictures,
         format_summary=format_summary,
         animation_view="side",
+        reference_help="measured draft against the tool's travel (displacement_m or displacement_mm, force_N) to overlay on "
+        "curve.png and compare (peak, rms difference)",
     )
 )
 run = PROTOCOL.run

@@ -13,7 +13,8 @@ diameter around the tube's axis; a straight line fitted to that profile between 
 gives the angle ``atan(-slope)``. The floor is rough by default: a hexagonal layer of fixed
 grains out to 3.5 tube radii (``--no-rough-base``: the flat plate, on which spheres roll
 far). Reported with the heap's height and radius, the fit's
-residual, and the profile (``profile.png``, ``side.png`` at a few stages).
+residual, and the profile (``profile.png``, ``side.png`` at a few stages). ``--reference`` takes a measured heap's
+profile (:func:`mulchwarp.reference.read_heap_profile`), fitted by the same rule and compared (:func:`compare_heap`).
 
 curve.csv: time, the tube's travel (``displacement_m``), the soil's vertical drag on the
 tube (``force_N``), the heap height and the soil's kinetic energy.
@@ -33,6 +34,7 @@ from ..config import FilmRunConfig
 from ..errors import InputError, require_finite_positive
 from ..fields import MM, param
 from ..protocol import ProtocolSetup, ProtocolSpec, common_summary
+from ..reference import read_heap_profile
 from ..soilconfig import SoilFields
 from . import Protocol, register
 
@@ -247,23 +249,59 @@ def repose_angle(pos: np.ndarray, radii: np.ndarray) -> dict:
                 "fit_rms_m": 0.0, "fit_range_of_radius": list(FIT_RANGE), "profile_r_m": rc.tolist(),
                 "profile_top_m": [None if not np.isfinite(v) else float(v) for v in h], "fit_line": [0.0, float(np.nanmax(h))],
                 "no_heap": "fewer than 4 rings are higher than 1.5 particle diameters: the soil spread out flat (angle 0)"}  # fmt: skip
-    edge = float(rc[ok].max())
-    sel = ok & (rc >= FIT_RANGE[0] * edge) & (rc <= FIT_RANGE[1] * edge)
-    if sel.sum() < 3:
-        sel = ok
-    slope, icpt = np.polyfit(rc[sel], h[sel], 1)
-    resid = h[sel] - (slope * rc[sel] + icpt)
+    edge, slope, icpt, sel, rms = fit_flank(rc, h, ok)
     return {
         "angle_deg": float(math.degrees(math.atan(-slope))),
         "heap_height_m": float(np.nanmax(h)),
         "heap_radius_m": edge,
         "fit_rings": int(sel.sum()),
-        "fit_rms_m": float(np.sqrt(np.mean(resid**2))),
+        "fit_rms_m": rms,
         "fit_range_of_radius": list(FIT_RANGE),
         "profile_r_m": rc.tolist(),
         "profile_top_m": [None if not np.isfinite(v) else float(v) for v in h],
         "fit_line": [float(slope), float(icpt)],
     }
+
+
+def fit_flank(r: np.ndarray, h: np.ndarray, ok: np.ndarray) -> tuple:
+    """The line fitted to a profile's flank: ``ok`` marks the heap's points, the heap's edge is the farthest of them,
+    and the fit takes those within FIT_RANGE of that edge (all of them where fewer than 3 are). Returns (edge [m],
+    slope, intercept [m], the points fitted, the fit's rms residual [m])."""
+    edge = float(r[ok].max())
+    sel = ok & (r >= FIT_RANGE[0] * edge) & (r <= FIT_RANGE[1] * edge)
+    if sel.sum() < 3:
+        sel = ok
+    slope, icpt = np.polyfit(r[sel], h[sel], 1)
+    resid = h[sel] - (slope * r[sel] + icpt)
+    return edge, float(slope), float(icpt), sel, float(np.sqrt(np.mean(resid**2)))
+
+
+MEASURED_EDGE_FRACTION = 0.05  # a measured profile's heap ends where its surface falls below this fraction of its height
+
+
+def compare_heap(reference, heap: dict) -> dict:
+    """The run's heap against a measured profile (:class:`mulchwarp.reference.HeapProfile`): the measured angle from
+    a line fitted to its flank by the same rule as the run's (FIT_RANGE of the heap's radius, the heap ending where its
+    surface falls below 5 % of its height), the differences of the angles, heights and radii (run minus measured), and
+    the rms height difference over the radii both profiles cover."""
+    r, h = reference.radius_m, reference.height_m
+    ok = h > MEASURED_EDGE_FRACTION * h.max()
+    out = {"file": reference.path, "heap_height_m": float(h.max())}
+    if ok.sum() < 3:
+        out["no_fit"] = f"fewer than 3 points of the measured profile stand above {100 * MEASURED_EDGE_FRACTION:g} % of its height"
+        return out
+    edge, slope, icpt, sel, rms = fit_flank(r, h, ok)
+    angle = math.degrees(math.atan(-slope))
+    out.update(angle_deg=angle, heap_radius_m=edge, fit_points=int(sel.sum()), fit_rms_m=rms, fit_line=[slope, icpt],
+               angle_difference_deg=heap["angle_deg"] - angle, heap_height_difference_m=heap["heap_height_m"] - float(h.max()),
+               heap_radius_difference_m=heap["heap_radius_m"] - edge)  # fmt: skip
+    rc = np.asarray(heap["profile_r_m"], dtype=float)
+    top = np.array([np.nan if v is None else v for v in heap["profile_top_m"]], dtype=float)
+    fine = np.isfinite(top) & (rc >= r.min()) & (rc <= r.max())
+    if fine.any():
+        out["rms_height_difference_m"] = float(np.sqrt(np.mean((top[fine] - np.interp(rc[fine], r, h)) ** 2)))
+        out["common_radius_range_m"] = [float(rc[fine].min()), float(rc[fine].max())]
+    return out
 
 
 def heap_on_base(pos: np.ndarray, radii: np.ndarray, free: np.ndarray) -> dict:
@@ -304,6 +342,8 @@ def summarize(setup, result, resolved: dict, reference, out: Path) -> dict:
         "max_soil_body_overlap_ratio": float(result.column("soil_body_overlap_ratio").max()) if f.size else 0.0,
         "particle_steps_per_second": result.steps * model.soil.count / result.wall_s if result.wall_s > 0 else None,
     }
+    if reference is not None:
+        summary["reference"] = compare_heap(reference, heap)
     return summary
 
 
@@ -320,6 +360,14 @@ def write_pictures(setup, result, summary: dict, out: Path, reference=None) -> N
     edge = summary["heap_radius_m"]
     xx = np.array([FIT_RANGE[0] * edge, FIT_RANGE[1] * edge])
     ax.plot(xx * 1e3, (slope * xx + icpt) * 1e3, "k-", label=f"fit: {summary['angle_deg']:.1f} deg")
+    if reference is not None:  # the measured profile and its fit by the same rule
+        ax.plot(reference.radius_m * 1e3, reference.height_m * 1e3, "s", ms=4, mfc="none", color="tab:blue",
+                label=f"measured ({Path(reference.path).name})")  # fmt: skip
+        ref = summary.get("reference", {})
+        if "fit_line" in ref:
+            m, c = ref["fit_line"]
+            rr = np.array([FIT_RANGE[0] * ref["heap_radius_m"], FIT_RANGE[1] * ref["heap_radius_m"]])
+            ax.plot(rr * 1e3, (m * rr + c) * 1e3, "--", color="tab:blue", label=f"measured fit: {ref['angle_deg']:.1f} deg")
     ax.set_xlabel("distance from the axis [mm]")
     ax.set_ylabel("height [mm]")
     ax.set_aspect("equal")
@@ -357,9 +405,20 @@ def format_summary(summary: dict) -> str:
         f"angle of repose {summary['angle_deg']:.1f} deg (fit over {summary['fit_rings']} rings, rms {summary['fit_rms_m'] * 1e3:.2f} mm); "
         f"heap {summary['heap_height_m'] * 1e3:.1f} mm high, {summary['heap_radius_m'] * 1e3:.1f} mm radius",
         f"{summary['particles']} particles, mu {summary['soil']['friction']:g}, mu_r {summary['soil']['rolling_friction']:g}",
+        *_reference_lines(summary.get("reference")),
         f"{summary['steps']} steps in {summary['wall_time_s']:.1f} s = {summary['steps_per_second']:.4g} steps/s "
         f"({summary['particle_steps_per_second']:.3g} particle-steps/s) on {summary['device']}",
     ])  # fmt: skip
+
+
+def _reference_lines(ref: dict | None) -> list:
+    if not ref:
+        return []
+    if "angle_deg" not in ref:
+        return [f"measured profile {Path(ref['file']).name}: {ref.get('no_fit', 'no fit')}"]
+    rms = f", rms height difference {ref['rms_height_difference_m'] * 1e3:.2f} mm" if "rms_height_difference_m" in ref else ""
+    return [f"measured profile {Path(ref['file']).name}: {ref['angle_deg']:.1f} deg, {ref['heap_height_m'] * 1e3:.1f} mm high; "
+            f"the run {ref['angle_difference_deg']:+.1f} deg, {ref['heap_height_difference_m'] * 1e3:+.1f} mm{rms}"]  # fmt: skip
 
 
 PROTOCOL = register(
@@ -373,6 +432,9 @@ PROTOCOL = register(
         write_pictures=write_pictures,
         format_summary=format_summary,
         animation_view="side",
+        read_reference=read_heap_profile,
+        reference_help="measured heap profile (radius_m or radius_mm, height_m or height_mm: the surface's height above the "
+        "plate against the distance from the axis) to overlay on profile.png and compare: its angle by the same fit",
     )
 )
 run = PROTOCOL.run
