@@ -96,3 +96,31 @@ def test_a_coarse_and_a_fine_sweep_read_as_one_curve(tmp_path, capsys):
     extra.write_text("trial,folder,mu,mur,rest,seed,status,message,wall_s,angle_deg\ni,i,0.5,0.05,0.3,0,separated,,1,24\n")
     assert table.main([str(coarse), str(extra), *argv]) == 2
     assert "also differ in ['rest']" in capsys.readouterr().err
+
+
+def test_the_line_fitted_to_the_trials_and_the_parameter_it_gives_for_a_target(tmp_path, capsys):
+    """--fit linear: the coefficients and their standard errors are scipy's linregress's; their covariance is
+    -mean(x) se_b^2; at the target the line takes at mean(x) the delta-method error is the mean's, s / sqrt(n) / |b|."""
+    from scipy import stats
+
+    rng = np.random.default_rng(1)
+    x = np.repeat([0.0, 0.05, 0.1, 0.2, 0.3], 4)
+    y = 19.0 + 43.0 * x + rng.normal(0.0, 2.0, x.size)
+    fit = table.linear_fit(x.tolist(), y.tolist())
+    ref = stats.linregress(x, y)
+    assert fit["a"] == pytest.approx(ref.intercept, rel=1e-12) and fit["b"] == pytest.approx(ref.slope, rel=1e-12)
+    assert fit["se_a"] == pytest.approx(ref.intercept_stderr, rel=1e-9) and fit["se_b"] == pytest.approx(ref.stderr, rel=1e-9)
+    assert fit["cov_ab"] == pytest.approx(-x.mean() * ref.stderr**2, rel=1e-9) and fit["n"] == 20
+    at, se = table.fit_target(fit, fit["a"] + fit["b"] * x.mean())
+    assert at == pytest.approx(x.mean(), rel=1e-12) and se == pytest.approx(fit["resid_sd"] / np.sqrt(20) / abs(fit["b"]), rel=1e-9)
+    with pytest.raises(ValueError, match="2 or more values of x"):
+        table.linear_fit([0.1, 0.1, 0.1], [1.0, 2.0, 3.0])
+    csv = tmp_path / "results.csv"
+    csv.write_text("trial,folder,mur,seed,status,message,wall_s,angle_deg\n"
+                   + "".join(f"t{i},t{i},{a!r},{i % 4},separated,,1,{b!r}\n" for i, (a, b) in enumerate(zip(x.tolist(), y.tolist()))))  # fmt: skip
+    want = (22.0 - ref.intercept) / ref.slope
+    assert table.main([str(csv), "--x", "mur", "--y", "angle_deg", "--over", "seed", "--fit", "linear", "--target", "angle_deg=22",
+                       "--target", "angle_deg=60", "--out", str(tmp_path / "p.png")]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    assert f"angle_deg 22 on the line at mur {want:.3g} +- " in out and "over 20 trials" in out
+    assert "angle_deg 60 on the line at mur" in out and "an extrapolation" in out

@@ -15,6 +15,9 @@ where the curves one standard error of the mean above and below it do)::
     python tools/sweep_table.py /tmp/sweep_repose/results.csv --x soil_rolling_friction --series soil_friction \
         --y angle_deg --over seed --target angle_deg=30 --out docs/img/repose_calibration.png
 
+``--fit linear`` also fits a line to each series' trials (every seed a point, so a noisy mean curve is read as the
+trend it scatters about) and gives each target's x on it with its standard error.
+
 Several results.csv of one protocol read as one (a coarse sweep and a finer one between its points; a trial in both
 counts once): ``python tools/sweep_table.py COARSE/results.csv FINE/results.csv --x ... --over seed``.
 """
@@ -134,6 +137,62 @@ def target_lines(rows: list, x: str, series: str | None, y: str, value: float) -
     return lines
 
 
+def linear_fit(xs: list, ys: list) -> dict:
+    """Least squares y = a + b x over the trials themselves (every seed a point): the coefficients, their standard errors
+    and covariance (from the residual variance, n - 2 degrees of freedom), the residual sd and n."""
+    import numpy as np
+
+    x, y = np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)
+    n = x.size
+    if n < 3 or np.ptp(x) == 0.0:
+        raise ValueError(f"a line needs 3 or more trials at 2 or more values of x (got {n} at {np.unique(x).size})")
+    design = np.stack([np.ones(n), x], axis=1)
+    (a, b), *_ = np.linalg.lstsq(design, y, rcond=None)
+    resid = y - (a + b * x)
+    var = float(resid @ resid) / (n - 2)
+    cov = var * np.linalg.inv(design.T @ design)
+    return {"a": float(a), "b": float(b), "se_a": float(np.sqrt(cov[0, 0])), "se_b": float(np.sqrt(cov[1, 1])),
+            "cov_ab": float(cov[0, 1]), "resid_sd": float(np.sqrt(var)), "n": int(n)}  # fmt: skip
+
+
+def fit_target(fit: dict, value: float) -> tuple:
+    """The x where the fitted line takes ``value``, x* = (value - a) / b, and its standard error by the delta method
+    (from the coefficients' covariance: how well the mean line is known, not one pour's scatter)."""
+    import math
+
+    x = (value - fit["a"]) / fit["b"]
+    var = (fit["se_a"] ** 2 + x * x * fit["se_b"] ** 2 + 2.0 * x * fit["cov_ab"]) / fit["b"] ** 2
+    return x, math.sqrt(max(var, 0.0))
+
+
+def fit_lines(rows: list, x: str, series: str | None, y: str, targets: list) -> tuple:
+    """Per series a line fitted to the trials (:func:`linear_fit`): its equation, and for each (y, value) of ``targets``
+    the x it gives with its standard error, said to be outside the trials' x where it is. Returns (lines, {series: fit})."""
+    groups: dict = {}
+    for r in rows:
+        if isinstance(_num(r.get(x)), float) and isinstance(_num(r.get(y)), float):
+            groups.setdefault(r.get(series, "") if series else "", []).append((_num(r[x]), _num(r[y])))
+    lines, fits = [], {}
+    for label, pts in sorted(groups.items(), key=lambda kv: _num(kv[0]) if isinstance(_num(kv[0]), float) else 0.0):
+        name = f"{series} {label}: " if series else ""
+        try:
+            fit = linear_fit(*zip(*pts))
+        except ValueError as exc:
+            lines.append(f"{name}no line: {exc}")
+            continue
+        fits[label] = fit
+        xs = [p[0] for p in pts]
+        lines.append(f"{name}{y} = {fit['a']:.4g} (+- {fit['se_a']:.2g}) + {fit['b']:.4g} (+- {fit['se_b']:.2g}) x {x}; "
+                     f"residual sd {fit['resid_sd']:.3g} over {fit['n']} trials")  # fmt: skip
+        for ty, value in targets:
+            if ty != y:
+                continue
+            at, se = fit_target(fit, value)
+            where = "" if min(xs) <= at <= max(xs) else f" (outside the trials' {x}, {min(xs):g}-{max(xs):g}: an extrapolation)"
+            lines.append(f"{name}{y} {value:g} on the line at {x} {at:.3g} +- {se:.2g}{where}")
+    return lines, fits
+
+
 def table(rows: list, columns: list) -> str:
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     for r in rows:
@@ -145,7 +204,7 @@ def table(rows: list, columns: list) -> str:
     return "\n".join(lines)
 
 
-def plot(rows: list, x: str, series: str | None, ys: list, out: Path) -> None:
+def plot(rows: list, x: str, series: str | None, ys: list, out: Path, fits: dict | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -166,7 +225,11 @@ def plot(rows: list, x: str, series: str | None, ys: list, out: Path) -> None:
                 if dots:
                     ax.plot(*zip(*dots), ".", ms=3, alpha=0.45, color=line[0].get_color())
             elif pts:
-                ax.plot(*zip(*pts), "o-", ms=4, label=f"{series} {label}" if series else None)
+                line = ax.plot(*zip(*pts), "o-", ms=4, label=f"{series} {label}" if series else None)
+            fit = (fits or {}).get(y, {}).get(label)
+            if fit and pts:  # the line fitted to the trials, over their x
+                xx = [min(p[0] for p in pts), max(p[0] for p in pts)]
+                ax.plot(xx, [fit["a"] + fit["b"] * v for v in xx], "--", lw=1, color=line[0].get_color())
         ax.set_xlabel(x, fontsize=8)
         ax.set_ylabel(y, fontsize=8)
         ax.tick_params(labelsize=7)
@@ -190,6 +253,8 @@ def main(argv=None) -> int:
     p.add_argument("--over", metavar="COLUMN", help="merge the trials that differ only in this column (seed): mean +- sd")
     p.add_argument("--target", metavar="Y=VALUE", action="append", default=[],
                    help="print where each series' mean curve of Y crosses VALUE (with --over: and its standard-error range)")
+    p.add_argument("--fit", choices=["linear"], help="also fit a line to each series' trials (every seed a point): its equation, "
+                   "residual sd, and for each --target the x on it with its standard error; drawn dashed")  # fmt: skip
     args = p.parse_args(argv)
     for path in args.results:
         if not path.is_file():
@@ -224,6 +289,11 @@ def main(argv=None) -> int:
             return 2
     key = [c for c in (args.x, args.series) if c]
     columns = key + ys
+    fitted, fits = [], {}
+    if args.fit:  # on the trials, before any merge over the seeds
+        for y in ys:
+            lines, fits[y] = fit_lines(rows, args.x, args.series, y, targets)
+            fitted += lines
     if args.over:
         rows = means_over(rows, args.over, key, ys)
         columns = key + ["n"] + [c for y in ys for c in (y, f"{y}_sd")]
@@ -231,7 +301,9 @@ def main(argv=None) -> int:
     print(table(rows, columns))
     for name, value in targets:
         print("\n".join(target_lines(rows, args.x, args.series, name, value)))
-    plot(rows, args.x, args.series, ys, args.out or args.results[0].with_name("study.png"))
+    if fitted:
+        print("\n".join(fitted))
+    plot(rows, args.x, args.series, ys, args.out or args.results[0].with_name("study.png"), fits)
     return 0
 
 
