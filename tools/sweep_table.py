@@ -182,7 +182,8 @@ def fit_lines(rows: list, x: str, series: str | None, y: str, targets: list) -> 
             continue
         fits[label] = fit
         xs = [p[0] for p in pts]
-        lines.append(f"{name}{y} = {fit['a']:.4g} (+- {fit['se_a']:.2g}) + {fit['b']:.4g} (+- {fit['se_b']:.2g}) x {x}; "
+        sign = "-" if fit["b"] < 0 else "+"
+        lines.append(f"{name}{y} = {fit['a']:.4g} (+- {fit['se_a']:.2g}) {sign} {abs(fit['b']):.4g} (+- {fit['se_b']:.2g}) x {x}; "
                      f"residual sd {fit['resid_sd']:.3g} over {fit['n']} trials")  # fmt: skip
         for ty, value in targets:
             if ty != y:
