@@ -11,7 +11,7 @@ import argparse
 import dataclasses
 import math
 
-from .config import FILM_ONLY_FIELDS, config_from_dict, load_config
+from .config import config_from_dict, load_config, unused_inputs
 from .errors import InputError
 from .fields import FACTOR, FLAG, GROUP, HELP, KIND, flag_fields
 
@@ -89,9 +89,10 @@ def add_film_arguments(parser: argparse.ArgumentParser, config_cls,
     parser.add_argument("--animate", action="store_true", help="also write animation.gif: the kept frames (film, soil, bodies) as a GIF")
     parser.add_argument("--force", action="store_true", help="run even when the step count is above the refusal limit")
     add_checkpoint_arguments(parser)
-    # A protocol without a film (its config's film_free) still parses the film's flags, so that one given is refused with
-    # the config's reason and the flag's name rather than argparse's "unrecognized arguments", but --help lists none.
-    hidden = FILM_ONLY_FIELDS if getattr(config_cls, "film_free", "") else frozenset()
+    # The flags of the inputs a protocol does not read (mulchwarp.config.unused_inputs: a film's where it has none) are
+    # still parsed, so that one given is refused with the config's reason and the flag's name rather than argparse's
+    # "unrecognized arguments", but --help lists none of them.
+    hidden = set(unused_inputs(config_cls))
 
     def help_of(name: str, text: str) -> str:
         return argparse.SUPPRESS if name in hidden else text.replace("%", "%%")

@@ -74,6 +74,15 @@ def film_only_fields(cls) -> list:
     return [f for f in dataclasses.fields(cls) if f.name in FILM_ONLY_FIELDS]
 
 
+def unused_inputs(cls) -> dict:
+    """{field: why} for the inputs of config class ``cls`` that its protocol does not read: the film's
+    (:data:`FILM_ONLY_FIELDS`) where it has none (``film_free``), and those its ``unused`` names. Each is refused at
+    any value but its default, is not offered on the command line and is not listed in config.resolved.json."""
+    out = {f.name: cls.film_free for f in film_only_fields(cls)} if cls.film_free else {}
+    out.update(cls.unused)
+    return out
+
+
 def _field_default(f):
     if f.default is not dataclasses.MISSING:
         return f.default
@@ -92,8 +101,10 @@ class _FilmRunFields:
     """
 
     # A protocol without a film sets this to why, e.g. "the angle-of-repose test has no film"; its config then refuses
-    # the film's inputs (FILM_ONLY_FIELDS) at any value but their defaults.
+    # the film's inputs (FILM_ONLY_FIELDS) at any value but their defaults. ``unused``: {field: why} for the other inputs
+    # its protocol does not read, refused alike (unused_inputs), e.g. a pace for a pull the soil's speed response sets.
     film_free: ClassVar[str] = ""
+    unused: ClassVar[dict] = {}
 
     spacing_m: float = param(PAPER_SPACING_M, "--spacing-mm", MM, "node spacing u [mm] (default 1)", kind="positive")
     topology: str = param("symmetric", "--topology", None, "lattice: symmetric (default) or asymmetric", kind="str")
@@ -142,12 +153,12 @@ class _FilmRunFields:
     seed: int = param(0, "--seed", None, "random seed (the bonds' strength scatter; a soil's pour)", kind="int", group="numerics")
 
     def __post_init__(self):
-        if self.film_free:
-            for f in film_only_fields(type(self)):
-                default, value = _field_default(f), getattr(self, f.name)
-                if value != default:
-                    raise InputError(f"{f.name}: {self.film_free}, so it would have no effect (got {value!r}); leave it out "
-                                     f"(the only value allowed is its default, {default!r})")  # fmt: skip
+        fields = {f.name: f for f in dataclasses.fields(self)}
+        for name, why in unused_inputs(type(self)).items():
+            default, value = _field_default(fields[name]), getattr(self, name)
+            if value != default:
+                raise InputError(f"{name}: {why}, so it would have no effect (got {value!r}); leave it out "
+                                 f"(the only value allowed is its default, {default!r})")  # fmt: skip
         require_finite_positive("spacing_m", self.spacing_m, "m")
         if self.topology not in TOPOLOGIES:
             raise InputError(f"topology must be one of {list(TOPOLOGIES)}, got {self.topology!r}")
@@ -225,11 +236,14 @@ class _FilmRunFields:
             return None
         return StrengthScatter(self.weibull_modulus, self.seed)
 
-    def model_builder(self, film, width_m: float):
-        """A ModelBuilder for ``film`` with this config's material, bond law (calibrated for width_m) and modifiers."""
+    def model_builder(self, film, width_m: float, mass_scale: float | None = None):
+        """A ModelBuilder for ``film`` with this config's material, bond law (calibrated for width_m) and modifiers
+        (anisotropy, strength scatter): every protocol's film is built here, so none misses one. ``mass_scale``: in
+        place of the config's (a heavy twin of the film that settles a scene)."""
         from .model import ModelBuilder
 
-        builder = ModelBuilder(film, self.material(), self.make_bond_law(width_m), mass_scale=self.mass_scale)
+        scale = self.mass_scale if mass_scale is None else mass_scale
+        builder = ModelBuilder(film, self.material(), self.make_bond_law(width_m), mass_scale=scale)
         builder.anisotropy = self.anisotropy()
         builder.strength_scatter = self.strength_scatter()
         return builder

@@ -751,16 +751,14 @@ class ProtocolSetup:
 
 
 def resolved_inputs(protocol, setup: ProtocolSetup) -> dict:
-    """Every input of a run in SI, plus the derived numerics (dt, limits, counts). A protocol without a film (its config's
-    ``film_free``) lists none of the film's inputs, which it refuses at any value but their defaults; a model without
-    a film no bond law."""
-    from .config import FILM_ONLY_FIELDS
+    """Every input of a run in SI, plus the derived numerics (dt, limits, counts): not the inputs its protocol does not
+    read (:func:`mulchwarp.config.unused_inputs`: refused at any value but their defaults), and for a model without a
+    film no bond law."""
+    from .config import unused_inputs
 
     m, spec = setup.model, setup.spec
-    config = dataclasses.asdict(setup.config)
-    film_free = bool(getattr(setup.config, "film_free", ""))
-    if film_free:
-        config = {k: v for k, v in config.items() if k not in FILM_ONLY_FIELDS}
+    unused = unused_inputs(type(setup.config)) if hasattr(type(setup.config), "unused") else {}
+    config = {k: v for k, v in dataclasses.asdict(setup.config).items() if k not in unused}
     return {
         "protocol": protocol.title,
         "protocol_name": protocol.name,

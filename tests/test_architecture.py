@@ -181,6 +181,47 @@ def test_protocols_come_from_the_registry_with_their_flags():
         assert {f.name for f in flag_fields(protocol.config_cls)} <= dests
 
 
+def test_every_protocol_builds_its_film_through_the_configs_model_builder():
+    """FilmRunConfig.model_builder gives a film every modifier of the config (anisotropy, strength scatter): a protocol
+    that made its own ModelBuilder for a film could miss one and ignore its inputs (the pickup took --td-*-ratio and
+    built an isotropic film). A ModelBuilder made in a protocol has no film (None), as the repose test's."""
+    offenders = []
+    for path in sorted((ROOT / "mulchwarp" / "protocols").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call) and getattr(node.func, "id", getattr(node.func, "attr", None)) == "ModelBuilder":
+                first = node.args[0] if node.args else None
+                if not (isinstance(first, ast.Constant) and first.value is None):
+                    offenders.append(f"{path.name}:{node.lineno}")
+    assert not offenders
+
+
+@pytest.mark.parametrize("name", sorted(mw.PROTOCOLS))
+def test_an_input_a_protocol_does_not_read_is_refused_and_not_offered(name, capsys):
+    """Each input a protocol declares it does not read (mulchwarp.config.unused_inputs: the pace of a pull the soil's
+    speed response rules out, an approach where there is none, a film's where there is no film) is refused at any value
+    but its default, naming it and why, is not in --help, and the inputs it reads are (the film protocols' paces)."""
+    from mulchwarp.cli import build_parser
+    from mulchwarp.config import unused_inputs
+
+    cls = mw.PROTOCOLS[name].config_cls
+    unused = unused_inputs(cls)
+    want = {"tensile": {"approach_pace"}, "tear": set(), "puncture": {"approach_pace"}, "pullout": {"pace_max", "approach_pace"},
+            "pickup": {"pace_max", "approach_pace"}}  # fmt: skip
+    if name in want:
+        assert set(unused) == want[name]
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key in {"pace_max", "approach_pace"} & set(unused):  # (the repose test's film keys: each refused in tests/test_repose.py)
+        with pytest.raises(mw.InputError, match=rf"^{key}: {unused[key][:20]}"):
+            cls(**{key: 2.5})
+    for key in {"pace_max", "approach_pace"} - set(unused):
+        assert getattr(cls(**{key: 2.5}), key) == 2.5
+    sub = next(a for a in build_parser()._actions if a.dest == "command").choices[name]
+    text = sub.format_help()
+    for key in ("pace_max", "approach_pace"):
+        flag = fields[key].metadata["flag"]
+        assert (flag in text) == (key not in unused), (name, flag)
+
+
 def test_generated_config_reference_is_current():
     """docs/config.md is generated from the config fields (tools/config_docs.py); it must match them."""
     import subprocess

@@ -190,7 +190,7 @@ def _csv(path, text: str) -> str:
     return str(path)
 
 
-def test_the_repose_test_refuses_every_film_input_and_offers_none_of_its_flags(tmp_path, capsys):
+def test_the_repose_test_refuses_every_film_input_and_offers_none_of_its_flags(tmp_path, capsys, monkeypatch):
     """The lifting-cylinder test has no film: each film input (lattice, material, bond law and its keys, the film's
     pace, damping, self-contact and display width, the film-soil pair) is refused at any value but its default, by the
     config (TOML, sweeps, fits, Python) and on the command line, naming the key and its flag, before anything runs; its
@@ -216,8 +216,13 @@ def test_the_repose_test_refuses_every_film_input_and_offers_none_of_its_flags(t
     sub = next(a for a in build_parser()._actions if a.dest == "command").choices
     flags = [f.metadata["flag"] for f in film if f.metadata.get("flag")] + ["--compression", "--tension-only"]
     repose_help, pickup_help = sub["repose"].format_help(), sub["pickup"].format_help()
-    assert not [fl for fl in flags if fl in repose_help] and all(fl in pickup_help for fl in flags)
+    from mulchwarp.config import unused_inputs
+
+    pickup_reads = [f.metadata["flag"] for f in film if f.metadata.get("flag") and f.name not in unused_inputs(PickupConfig)]
+    assert not [fl for fl in flags if fl in repose_help] and all(fl in pickup_help for fl in pickup_reads) and len(pickup_reads) > 25
     assert "--soil-friction" in repose_help and "--dt-s" in repose_help and "--gravity" in repose_help
+    monkeypatch.setenv("MULCHWARP_CACHE_DIR", str(tmp_path / "cache"))
+    (tmp_path / "cache").mkdir()
     for argv, named in ((["--spacing-mm", "0.5"], "(flag --spacing-mm)"), (["--bond-law", "cohesive"], "(flag --bond-law)"),
                         (["--compression"], "compression: the angle-of-repose test has no film"),
                         (["--compression", "--tension-only"], "exclude each other"),
@@ -229,4 +234,4 @@ def test_the_repose_test_refuses_every_film_input_and_offers_none_of_its_flags(t
         assert main(["repose", *argv, "--out", str(tmp_path / "run")]) == 2
         err = capsys.readouterr().err
         assert named in err, err
-        assert not (tmp_path / "run").exists()
+        assert not (tmp_path / "run").exists() and not any((tmp_path / "cache").iterdir())  # before the fill was prepared

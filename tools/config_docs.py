@@ -67,17 +67,23 @@ def render() -> str:
     parts += ["## Film, bond laws and numerics (every protocol)", "", "| key (SI) | default | flag | meaning |", "|---|---|---|---|"]
     parts += [_row(f) for f in shared or []]
     parts += ["", "The tear test defaults `compression` to true (see docs/tear.md).", ""]
-    for name, protocol in PROTOCOLS.items():  # a protocol without a film refuses the film's keys (mulchwarp.config.FILM_ONLY_FIELDS)
-        reason = getattr(protocol.config_cls, "film_free", "")
-        if not reason:
-            continue
-        film = film_only_fields(protocol.config_cls)
-        kept = [f.name for f in shared or [] if f.name not in FILM_ONLY_FIELDS]
-        soil_film = [f.name for f in film if f.metadata.get("group") == "soil"]
-        parts += [f"`mulchwarp {name}`: {reason}. Of the table above it reads only {', '.join(f'`{k}`' for k in kept)}, and it refuses "
-                  f"every other key of it at any value but its default (an error names the key, so that no setting is silently "
-                  f"ignored); the same holds for the soil table's film keys {', '.join(f'`{k}`' for k in soil_film)}. Its `--help` lists "
-                  "none of their flags.", ""]  # fmt: skip
+    for name, protocol in PROTOCOLS.items():  # the inputs a protocol does not read, refused (mulchwarp.config.unused_inputs)
+        cls = protocol.config_cls
+        if cls.film_free:
+            film = film_only_fields(cls)
+            kept = [f.name for f in shared or [] if f.name not in FILM_ONLY_FIELDS]
+            soil_film = [f.name for f in film if f.metadata.get("group") == "soil"]
+            parts += [f"`mulchwarp {name}`: {cls.film_free}. Of the table above it reads only {', '.join(f'`{k}`' for k in kept)}, and it "
+                      f"refuses every other key of it at any value but its default (an error names the key, so that no setting is "
+                      f"silently ignored); the same holds for the soil table's film keys {', '.join(f'`{k}`' for k in soil_film)}. Its "
+                      "`--help` lists none of their flags.", ""]  # fmt: skip
+        by_reason: dict = {}
+        for key, why in cls.unused.items():
+            by_reason.setdefault(why, []).append(key)
+        for why, keys in by_reason.items():
+            parts += [f"`mulchwarp {name}` does not read {' or '.join(f'`{k}`' for k in keys)}: {why}. It refuses "
+                      f"{'them' if len(keys) > 1 else 'it'} at any value but the default, and its `--help` does not list "
+                      f"{'their flags' if len(keys) > 1 else 'the flag'}.", ""]  # fmt: skip
     return "\n".join(parts)
 
 

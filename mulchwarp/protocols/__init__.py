@@ -80,6 +80,8 @@ class Protocol:
 
         if checkpoint_every_s is not None:
             check_every_s(checkpoint_every_s)  # before the (maybe long) build
+        if reference is not None:
+            self.load_reference(reference)  # likewise (a soil scene's preparation takes minutes); run_and_report reads it again
         setup = self.build_logged(config or self.config_cls(), build_log)
         return run_and_report(self, setup, out_dir=out_dir, reference=reference, write_usd=write_usd, progress=progress,
                               overwrite=overwrite, force=force, animate=animate, checkpoint_every_s=checkpoint_every_s,

@@ -35,6 +35,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -65,6 +66,9 @@ PREVIEW = dict(bin_length_m=0.08, bin_width_m=0.024, soil_depth_m=0.012, film_le
 @dataclasses.dataclass(frozen=True)
 class PickupConfig(SoilFields, FilmRunConfig):
     """Tine-pickup scene inputs (SI)."""
+
+    unused: ClassVar[dict] = {name: "the tool is driven along its path at its set speed, not paced: the soil's resistance depends "
+                                    "on the speed" for name in ("pace_max", "approach_pace")}
 
     bin_length_m: float = param(0.12, "--bin-length-mm", MM, "bin length along the tine's travel [mm] (default 120)", kind="positive", group="protocol")
     bin_width_m: float = param(0.05, "--bin-width-mm", MM, "bin width [mm] (default 50)", kind="positive", group="protocol")
@@ -233,10 +237,7 @@ def _scene(cfg: PickupConfig, base, mass_scale: float):
         covers.append(c)
         cover_r.append(cr)
     soil = Soil(np.concatenate(covers), np.concatenate(cover_r), material, soil_soil=pair, soil_body=cfg.body_pair(), soil_film=film_pair)
-    from ..model import ModelBuilder
-
-    builder = ModelBuilder(film, cfg.material(), cfg.make_bond_law(g["film_width_m"]), mass_scale=mass_scale)
-    builder.strength_scatter = cfg.strength_scatter()
+    builder = cfg.model_builder(film, g["film_width_m"], mass_scale=mass_scale)  # MD (the td_* ratios' reference) along the travel, x
     builder.add_soil(soil)
     box_walls(builder, length, width, friction=cfg.soil_friction)
     return film, builder, z_film

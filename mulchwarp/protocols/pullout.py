@@ -33,6 +33,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -55,6 +56,9 @@ SMOOTH_WINDOW_M = 1e-3  # the summary's smoothed peak: the pull's mean over this
 @dataclasses.dataclass(frozen=True)
 class PulloutConfig(SoilFields, FilmRunConfig):
     """Pull-out test inputs (SI)."""
+
+    unused: ClassVar[dict] = {name: "the pull-out is driven at its set speed, not paced: the soil's resistance depends on the speed"
+                              for name in ("pace_max", "approach_pace")}
 
     strip_width_m: float = param(0.02, "--strip-width-mm", MM, "strip width [mm] (default 20)", kind="positive", group="protocol")
     buried_length_m: float = param(0.04, "--buried-mm", MM, "strip length inside the bin [mm] (default 40)", kind="positive", group="protocol")

@@ -26,6 +26,7 @@ import dataclasses
 import logging
 import math
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -48,6 +49,9 @@ THEORY_WINDOW = (0.05, 0.30)  # deflection / opening radius of the membrane comp
 @dataclasses.dataclass(frozen=True)
 class PunctureConfig(FilmRunConfig):
     """Puncture test inputs (SI); defaults ASTM F1306 with the paper's film."""
+
+    unused: ClassVar[dict] = {"approach_pace": "the probe starts touching the film: there is no approach to speed up (--pace-max "
+                                                "paces the push)"}
 
     opening_diameter_m: float = param(34.9e-3, "--opening-mm", MM, "diameter of the clamped opening [mm] (default 34.9)",
                                       kind="positive", group="protocol")  # fmt: skip

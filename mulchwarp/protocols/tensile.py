@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -33,6 +34,9 @@ STANDARD_SPEED_M_S = 50e-3 / 60.0  # GB/T 13022: 50 mm/min
 @dataclasses.dataclass(frozen=True)
 class TensileConfig(FilmRunConfig):
     """Tensile test inputs (SI); defaults are the paper's."""
+
+    unused: ClassVar[dict] = {"approach_pace": "the strip is held in both clamps and carries load from the first step: there is no "
+                                                "approach to speed up (--pace-max paces the pull)"}
 
     width_m: float = param(0.02, "--width-mm", MM, "strip width W [mm] (default 20)", kind="positive", group="protocol")
     length_m: float = param(0.06, "--length-mm", MM, "length between clamps L [mm] (default 60)", kind="positive", group="protocol")
