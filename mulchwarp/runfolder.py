@@ -31,19 +31,15 @@ def prepare_run_dir(out_dir, protocol: str, overwrite: bool = False) -> Path:
     if out_dir is None:
         out = new_run_dir(protocol)
     else:
-        if str(out_dir).strip() == "":
-            raise InputError("--out must name a folder, got an empty string")
+        check_run_dir(out_dir, overwrite=True)
         out = Path(out_dir)
-        if out.exists() and not out.is_dir():
-            raise InputError(f"--out {str(out)!r} is a file, not a folder")
         out.mkdir(parents=True, exist_ok=True)
     lock(out)
     entries = [p for p in out.iterdir() if p.name != LOCK_NAME]
     if entries:
         if not overwrite:
             unlock(out)
-            raise InputError(f"--out {str(out)!r} is not empty ({len(entries)} entries, e.g. {entries[0].name!r}); "
-                             "choose a new folder or pass --overwrite to replace the previous run")  # fmt: skip
+            raise InputError(_not_empty(out, entries))
         removed = 0
         for pattern in RUN_FILES:
             for p in out.glob(pattern):
@@ -51,6 +47,26 @@ def prepare_run_dir(out_dir, protocol: str, overwrite: bool = False) -> Path:
                 removed += 1
         log.info("--overwrite: removed %d files of the previous run in %s", removed, out)
     return out
+
+
+def check_run_dir(out_dir, overwrite: bool = False) -> None:
+    """What :func:`prepare_run_dir` will refuse about ``out_dir``, said before a run's (maybe long) build: an empty
+    name, a file, a folder with files in it (without ``overwrite``). Creates and locks nothing."""
+    if out_dir is None:
+        return
+    if str(out_dir).strip() == "":
+        raise InputError("--out must name a folder, got an empty string")
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {str(out)!r} is a file, not a folder")
+    entries = [p for p in out.iterdir() if p.name != LOCK_NAME] if out.is_dir() else []
+    if entries and not overwrite:
+        raise InputError(_not_empty(out, entries))
+
+
+def _not_empty(out: Path, entries: list) -> str:
+    return (f"--out {str(out)!r} is not empty ({len(entries)} entries, e.g. {entries[0].name!r}); choose a new folder or pass "
+            "--overwrite to replace the previous run")
 
 
 def lock(out: Path) -> None:

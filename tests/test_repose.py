@@ -235,3 +235,7 @@ def test_the_repose_test_refuses_every_film_input_and_offers_none_of_its_flags(t
         err = capsys.readouterr().err
         assert named in err, err
         assert not (tmp_path / "run").exists() and not any((tmp_path / "cache").iterdir())  # before the fill was prepared
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "summary.json").write_text("{}")  # a previous run's folder: refused before the fill, not after it
+    assert main(["repose", "--out", str(tmp_path / "full")]) == 2
+    assert "is not empty" in capsys.readouterr().err and not any((tmp_path / "cache").iterdir())

@@ -77,11 +77,13 @@ class Protocol:
         """
         from ..protocol import run_and_report
         from ..resume import check_every_s
+        from ..runfolder import check_run_dir
 
         if checkpoint_every_s is not None:
             check_every_s(checkpoint_every_s)  # before the (maybe long) build
         if reference is not None:
             self.load_reference(reference)  # likewise (a soil scene's preparation takes minutes); run_and_report reads it again
+        check_run_dir(out_dir, overwrite)  # a full --out folder too (run_and_report takes the folder, locked, after the build)
         setup = self.build_logged(config or self.config_cls(), build_log)
         return run_and_report(self, setup, out_dir=out_dir, reference=reference, write_usd=write_usd, progress=progress,
                               overwrite=overwrite, force=force, animate=animate, checkpoint_every_s=checkpoint_every_s,
