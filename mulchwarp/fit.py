@@ -121,6 +121,9 @@ def load_fit_spec(path, reference=None) -> FitSpec:
     if bad:
         raise InputError(f"{path}: weights for keys that are not targets: {sorted(bad)}")
     ref = reference or data.get("reference")
+    if ref is not None and get(protocol).read_reference is not None:  # the fit compares force-displacement curves
+        raise InputError(f"{path}: a fit compares force-displacement curves, and {protocol}'s --reference is another kind of "
+                         f"measurement; fit its summary's numbers as [targets] instead (e.g. angle_deg = 22)")  # fmt: skip
     if ref is not None:
         ref_path = Path(ref)
         if not ref_path.is_absolute() and reference is None:

@@ -159,6 +159,20 @@ def test_fit_spec_switches_for_the_trials_outputs(tmp_path):
         load_fit_spec(path)
 
 
+def test_a_fit_refuses_a_reference_that_is_not_a_force_curve(tmp_path):
+    """The repose test's --reference is a heap profile; a fit compares force curves, so it says to fit targets instead
+    (before: read as a force curve, refused for its columns, or compared with the tube's drag)."""
+    from mulchwarp.fit import load_fit_spec
+
+    (tmp_path / "heap.csv").write_text("radius_mm,height_mm\n0,9\n5,6\n10,3\n15,0\n")
+    path = tmp_path / "fit.toml"
+    path.write_text('protocol = "repose"\nreference = "heap.csv"\n[parameters]\nsoil_rolling_friction = [0.0, 0.3]\n')
+    with pytest.raises(InputError, match=r"fit its summary's numbers as \[targets\] instead"):
+        load_fit_spec(path)
+    path.write_text('protocol = "repose"\n[parameters]\nsoil_rolling_friction = [0.0, 0.3]\n[targets]\nangle_deg = 22\n')
+    assert load_fit_spec(path).targets == {"angle_deg": 22.0}
+
+
 def test_a_curve_compared_with_itself_breaks_at_the_same_elongation():
     """The fit's break residual: both elongations at break by one rule (the force's last stand above 5 % of its peak),
     not the run's separation (its stop rule, a row or more later) against the reference's 5 % rule. Before, a run
