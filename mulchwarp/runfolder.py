@@ -158,6 +158,11 @@ def describe_folder(run_dir, headline: dict | None = None) -> list:
         values = [f"{k} {summary[k]:.6g}" for k in keys if isinstance(summary.get(k), (int, float)) and not isinstance(summary.get(k), bool)]
         if values:
             lines.append("results: " + ", ".join(values))
+        ref = summary.get("reference")
+        if isinstance(ref, dict) and ref.get("file"):  # --reference: the run minus the measurement, as summary.json has it
+            diffs = [f"{k} {v:.4g}" for k, v in ref.items() if ("_difference" in k or k.startswith("rms_")) and isinstance(v, (int, float))
+                     and not isinstance(v, bool)]  # fmt: skip
+            lines.append(f"reference: {Path(ref['file']).name}" + (": " + ", ".join(diffs) if diffs else ""))
         if isinstance(summary.get("steps"), int) and isinstance(summary.get("wall_time_s"), (int, float)):
             lines.append(f"steps: {summary['steps']} in {summary['wall_time_s']:.1f} s on {summary.get('device', '?')}")
     elif (run_dir / "curve.csv").exists():
