@@ -311,8 +311,9 @@ class ProgressObserver:
         shortest, longest = self.estimate_s
         if not (projected > self.ESTIMATE_OFF_BY * longest or projected * self.ESTIMATE_OFF_BY < shortest):
             return
+        # "so far": a scene's rate moves as it evolves (the repose test's full tube steps at half the rate of its heap)
         text = (f"{self.name}: measured {(ctx.step - self.start) / elapsed:,.0f} steps/s: about {duration_text(projected)} in all"
-                f"{' at the pace so far' if self.paced else ''}, not the {duration_text(longest)} estimated")  # fmt: skip
+                f" at the {'pace' if self.paced else 'rate'} so far, not the {duration_text(longest)} estimated")  # fmt: skip
         if self._bar is not None:
             self._bar.write(text, file=sys.stderr)
         else:

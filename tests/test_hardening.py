@@ -491,7 +491,7 @@ def test_progress_says_once_when_the_measured_rate_is_far_from_the_pre_run_estim
             clock[0] = step / 1000.0
             progress.on_row(types.SimpleNamespace(step=step, stopping=False))
         said = [ln for ln in capsys.readouterr().err.splitlines() if "measured" in ln]
-        assert said == ([f"scene: measured 1,000 steps/s: about 72 s in all, not the {estimate_s:.0f} s estimated"] if says else []), estimate_s
+        assert said == ([f"scene: measured 1,000 steps/s: about 72 s in all at the rate so far, not the {estimate_s:.0f} s estimated"] if says else []), estimate_s
     assert observers.duration_text(0.5) == "under a second" and observers.duration_text(7000) == "117 min"
 
 
