@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import ClassVar
 
 from .errors import InputError, require_bool, require_finite_positive, require_range
-from .fields import MM, MPA, param
+from .fields import MM, MPA, field_default, param
 from .film import TOPOLOGIES
 from .laws import BOND_LAWS, law_config_fields
 from .material import (
@@ -81,12 +81,6 @@ def unused_inputs(cls) -> dict:
     out = {f.name: cls.film_free for f in film_only_fields(cls)} if cls.film_free else {}
     out.update(cls.unused)
     return out
-
-
-def _field_default(f):
-    if f.default is not dataclasses.MISSING:
-        return f.default
-    return f.default_factory() if f.default_factory is not dataclasses.MISSING else dataclasses.MISSING
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,7 +149,7 @@ class _FilmRunFields:
     def __post_init__(self):
         fields = {f.name: f for f in dataclasses.fields(self)}
         for name, why in unused_inputs(type(self)).items():
-            default, value = _field_default(fields[name]), getattr(self, name)
+            default, value = field_default(fields[name]), getattr(self, name)
             if value != default:
                 raise InputError(f"{name}: {why}, so it would have no effect (got {value!r}); leave it out "
                                  f"(the only value allowed is its default, {default!r})")  # fmt: skip

@@ -35,6 +35,13 @@ def param(default, flag: str | None = None, factor: float | None = 1.0, help: st
     return dataclasses.field(default=default, metadata=meta)
 
 
+def field_default(f):
+    """A dataclass field's default (its factory's value for a list or dict), or ``dataclasses.MISSING`` if it has none."""
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    return f.default_factory() if f.default_factory is not dataclasses.MISSING else dataclasses.MISSING
+
+
 def flag_fields(cls) -> list:
     """The fields of config class ``cls`` that have a command-line flag, in declaration order."""
     return [f for f in dataclasses.fields(cls) if f.metadata.get(FLAG)]
@@ -52,7 +59,8 @@ def field_table(cls) -> str:
     """A Markdown table of every field of ``cls``: TOML key (SI), default, flag, help."""
     rows = ["| TOML key (SI) | default | flag | meaning |", "|---|---|---|---|"]
     for f in dataclasses.fields(cls):
-        default = f.default if f.default is not dataclasses.MISSING else (f.default_factory() if f.default_factory is not dataclasses.MISSING else "")
+        default = field_default(f)
+        default = "" if default is dataclasses.MISSING else default
         flag = f.metadata.get(FLAG) or ""
         rows.append(f"| `{f.name}` | `{default!r}` | `{flag}` | {f.metadata.get(HELP, '')} |" if flag else
                     f"| `{f.name}` | `{default!r}` | | {f.metadata.get(HELP, '')} |")  # fmt: skip

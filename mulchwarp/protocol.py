@@ -43,7 +43,10 @@ log = logging.getLogger(__name__)
 
 BASE_COLUMNS = ("time_s", "displacement_m", "elongation", "force_N", "force_anchor_N", "broken_bonds")
 ENERGY_COLUMNS = ("kinetic_energy_J", "elastic_energy_J")
-# the soil's columns about the film: a model without a film writes none of them
+# a soil's columns after its per-body forces; those about the film (SOIL_FILM_COLUMNS) only where there is a film
+SOIL_COLUMNS = ("soil_film_force_x_N", "soil_film_force_y_N", "soil_film_force_z_N", "soil_film_normal_force_N", "soil_kinetic_energy_J",
+                "soil_max_speed_m_s", "soil_body_overlap_ratio", "soil_film_overlap_ratio", "soil_pair_overlap_ratio",
+                "film_stable_mass_node_steps", "film_stable_mass_max_ratio")  # fmt: skip
 SOIL_FILM_COLUMNS = ("soil_film_force_x_N", "soil_film_force_y_N", "soil_film_force_z_N", "soil_film_normal_force_N", "soil_film_overlap_ratio",
                      "film_stable_mass_node_steps", "film_stable_mass_max_ratio")  # fmt: skip
 STIFFNESS_WINDOW = (0.002, 0.02)  # elongation range of the initial-stiffness fit
@@ -454,10 +457,7 @@ def run_protocol(spec: ProtocolSpec, out_dir, usd_path=None, usd_metadata=None, 
             columns.append("self_overlap_m")  # largest overlap of the film's layers (thickness - distance)
     if model.soil is not None:
         columns += [f"{b}_soil_force_{a}_N" for b in model.body_names for a in "xyz"]
-        columns += [c for c in ("soil_film_force_x_N", "soil_film_force_y_N", "soil_film_force_z_N", "soil_film_normal_force_N",
-                                "soil_kinetic_energy_J", "soil_max_speed_m_s", "soil_body_overlap_ratio", "soil_film_overlap_ratio",
-                                "soil_pair_overlap_ratio", "film_stable_mass_node_steps", "film_stable_mass_max_ratio")
-                    if film or c not in SOIL_FILM_COLUMNS]  # fmt: skip
+        columns += [c for c in SOIL_COLUMNS if film or c not in SOIL_FILM_COLUMNS]
     if film:
         columns += [*ENERGY_COLUMNS, "load_pace"]
     usd_every = max(1, int(spec.usd_every), int(math.ceil(max(1, spec.frame_count) / usd_frames_within(model, spec.usd_budget_mb))))

@@ -152,16 +152,15 @@ def describe_folder(run_dir, headline: dict | None = None) -> list:
         summary = None
     if isinstance(summary, dict):
         lines.append(f"ended: {summary.get('status', '?')} ({summary.get('message', '')})")
-        if headline is None:
-            from .sweep import DEFAULT_RESPONSES as headline
-        keys = headline.get(protocol, ())
-        values = [f"{k} {summary[k]:.6g}" for k in keys if isinstance(summary.get(k), (int, float)) and not isinstance(summary.get(k), bool)]
+        from .sweep import DEFAULT_RESPONSES, is_number
+
+        keys = (DEFAULT_RESPONSES if headline is None else headline).get(protocol, ())
+        values = [f"{k} {summary[k]:.6g}" for k in keys if is_number(summary.get(k))]
         if values:
             lines.append("results: " + ", ".join(values))
         ref = summary.get("reference")
         if isinstance(ref, dict) and ref.get("file"):  # --reference: the run minus the measurement, as summary.json has it
-            diffs = [f"{k} {v:.4g}" for k, v in ref.items() if ("_difference" in k or k.startswith("rms_")) and isinstance(v, (int, float))
-                     and not isinstance(v, bool)]  # fmt: skip
+            diffs = [f"{k} {v:.4g}" for k, v in ref.items() if ("_difference" in k or k.startswith("rms_")) and is_number(v)]
             lines.append(f"reference: {Path(ref['file']).name}" + (": " + ", ".join(diffs) if diffs else ""))
         if isinstance(summary.get("steps"), int) and isinstance(summary.get("wall_time_s"), (int, float)):
             lines.append(f"steps: {summary['steps']} in {summary['wall_time_s']:.1f} s on {summary.get('device', '?')}")

@@ -556,14 +556,15 @@ def _over_seeds(ok: list) -> str:
     return f"; mean +- sd over {len({str(t.params.get('seed')) for t in ok})} seeds (dots: each seed's trial)"
 
 
-def _numeric(v) -> bool:
+def is_number(v) -> bool:
+    """An int or float, not a bool (a summary value a mean or a plot can take)."""
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 def seed_mean(values) -> tuple:
     """(mean, sample standard deviation, the numeric values) of one response over a group's seeds; NaN where none is a
     number, sd 0 for one value."""
-    vals = [float(v) for v in values if _numeric(v)]
+    vals = [float(v) for v in values if is_number(v)]
     if not vals:
         return float("nan"), float("nan"), []
     return float(np.mean(vals)), float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0, vals
@@ -578,7 +579,7 @@ def seed_series(ok: list, results: dict, par: str, resp: str, varied: list, most
     groups: dict = {}
     for t in ok:
         x, y = t.params.get(par), results[t.key]["summary"].get(resp)
-        if _numeric(x) and _numeric(y):
+        if is_number(x) and is_number(y):
             label = ", ".join(f"{k} {t.params.get(k)}" for k in others)
             groups.setdefault(label, {}).setdefault(x, []).append(y)
     out = {}

@@ -12,18 +12,15 @@ import sys
 from pathlib import Path
 
 from mulchwarp.config import FILM_ONLY_FIELDS, film_only_fields
-from mulchwarp.fields import FLAG, HELP
+from mulchwarp.fields import FLAG, HELP, field_default
 from mulchwarp.protocols import PROTOCOLS
 
 OUT = Path(__file__).resolve().parents[1] / "docs" / "config.md"
 
 
 def _default(f):
-    if f.default is not dataclasses.MISSING:
-        return f.default
-    if f.default_factory is not dataclasses.MISSING:
-        return f.default_factory()
-    return ""
+    default = field_default(f)
+    return "" if default is dataclasses.MISSING else default
 
 
 def _row(f, others: dict | None = None) -> str:

@@ -29,19 +29,17 @@ import csv
 import sys
 from pathlib import Path
 
-DONE = ("separated", "max_elongation")
-
-
 def read_results(path: Path) -> list:
+    """The finished trials' rows of a results.csv (the sweep's own FINISHED_STATUSES)."""
+    from mulchwarp.sweep import FINISHED_STATUSES
+
     with open(path, newline="") as fh:
-        return [r for r in csv.DictReader(fh) if r.get("status") in DONE]
+        return [r for r in csv.DictReader(fh) if r.get("status") in FINISHED_STATUSES]
 
 
-def swept_parameters(path: Path) -> list:
+def swept_parameters(columns: list) -> list:
     """The parameters a results.csv varies: its columns between "folder" and "status" (the sweep tool writes them so)."""
-    with open(path, newline="") as fh:
-        names = next(csv.reader(fh), [])
-    return names[names.index("folder") + 1 : names.index("status")] if {"folder", "status"} <= set(names) else []
+    return columns[columns.index("folder") + 1 : columns.index("status")] if {"folder", "status"} <= set(columns) else []
 
 
 def merge_results(tables: list) -> list:
@@ -282,7 +280,7 @@ def main(argv=None) -> int:
             return 2
         targets.append((name, _num(value)))
     if args.over and rows:  # merge over one column only: any other swept parameter (in any of the files) must not vary
-        params = list(dict.fromkeys(c for path in args.results for c in swept_parameters(path)))
+        params = list(dict.fromkeys(c for table in tables if table for c in swept_parameters(list(table[0]))))
         others = [c for c in params if c not in (args.x, args.series, args.over) and len({r.get(c, "") for r in rows}) > 1]
         if others:
             print(f"sweep_table: the trials also differ in {others}: --over {args.over} would average them together; "
