@@ -7,6 +7,8 @@ A fit spec::
     reference_weight = 1.0
     usd = false                   # the trials' USD files (default false)
     pictures = false              # every trial's pictures (default false: the best trial's are drawn at the end)
+    seeds = [0, 1, 2, 3]          # optional: every candidate runs once per seed (the config key `seed`), and is
+                                  # judged by the mean of its runs (a soil's pour scatters: see below)
 
     [base]                        # the keys of --config
     width_mm = 20
@@ -40,6 +42,12 @@ rerun reuses what finished. Writes ``fitted.toml`` (runs with ``mulchwarp PROTOC
 --config``), ``history.csv`` (every evaluation), ``fit.json`` (parameters, residuals) and
 ``fit.png`` (fitted vs measured curve and targets). The trials draw no pictures (drawing them took 87 % of a
 small tensile trial's wall time); the best trial's are drawn when the fit ends.
+
+With ``seeds``, a candidate is the same config run once per seed: each target's residual is that of the mean over
+the seeds' runs, and a reference curve's residuals are the mean of each run's. Every candidate runs the same seeds
+(common random numbers), so two candidates differ by their parameters, not by their draws. A repose pour scatters by
+about 2 deg from seed to seed (docs/soil.md): one pour per candidate would fit that noise. fit.json and history.csv
+give each target's mean, its standard deviation over the seeds and its standard error.
 """
 
 from __future__ import annotations
@@ -60,7 +68,7 @@ from .jsonio import write_json_atomic
 from .sweep import config_key, load_toml, make_client, run_trial, trial_finished
 
 FIT_KEYS = {"protocol", "reference", "reference_weight", "base", "parameters", "start", "targets", "weights", "optimizer", "usd",
-            "pictures"}  # fmt: skip
+            "pictures", "seeds"}  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,6 +86,7 @@ class FitSpec:
     source: str = "fit spec"
     write_usd: bool = False  # the trials' USD files
     write_pictures: bool = False  # every trial's pictures (the best trial's are drawn at the end either way)
+    seeds: tuple = ()  # every candidate once per seed, judged by the mean; () runs each candidate once, at its config's seed
 
 
 def load_fit_spec(path, reference=None) -> FitSpec:
@@ -132,65 +141,100 @@ def load_fit_spec(path, reference=None) -> FitSpec:
         ref = str(ref_path.resolve())
     if not targets and ref is None:
         raise InputError(f"{path}: nothing to fit to: give [targets] and/or reference = 'measured.csv'")
+    seeds = data.get("seeds", [])
+    if not (isinstance(seeds, list) and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in seeds)):
+        raise InputError(f"{path}: seeds must be a list of integers >= 0 (each candidate runs once per seed), got {seeds!r}")
+    if len(set(seeds)) != len(seeds):
+        raise InputError(f"{path}: seeds lists a seed twice: {seeds}")
+    if seeds and ("seed" in params or "seed" in data.get("base", {})):
+        raise InputError(f"{path}: seeds sets every candidate's seed; leave seed out of "
+                         f"[{'parameters' if 'seed' in params else 'base'}]")  # fmt: skip
     opt = {"maxiter": 20, "popsize": 6, "seed": 0, "tol": 1e-3, **data.get("optimizer", {})}
     bad = set(opt) - {"maxiter", "popsize", "seed", "tol", "mutation", "recombination"}
     if bad:
         raise InputError(f"{path}: unknown optimizer keys {sorted(bad)}")
     spec = FitSpec(protocol, dict(data.get("base", {})), tuple(names), tuple(bounds), tuple(start), targets, weights, ref,
                    float(data.get("reference_weight", 1.0)), opt, str(path), require_bool("usd", data.get("usd", False), path),
-                   require_bool("pictures", data.get("pictures", False), path))  # fmt: skip
+                   require_bool("pictures", data.get("pictures", False), path), tuple(seeds))  # fmt: skip
     cls = get(protocol).config_cls
     for corner in (spec.start, tuple(b[0] for b in bounds), tuple(b[1] for b in bounds)):
-        config_from_dict(cls, trial_config(spec, corner), source=f"{path} (parameters {dict(zip(names, corner))})")
+        for seed in spec.seeds[:1] or (None,):
+            config_from_dict(cls, trial_config(spec, corner, seed), source=f"{path} (parameters {dict(zip(names, corner))})")
     return spec
 
 
-def trial_config(spec: FitSpec, x) -> dict:
-    return {**spec.base, **{k: float(v) for k, v in zip(spec.names, x)}}
+def trial_config(spec: FitSpec, x, seed: int | None = None) -> dict:
+    """The config of candidate ``x`` (at ``seed``, for a fit over seeds)."""
+    return {**spec.base, **{k: float(v) for k, v in zip(spec.names, x)}, **({"seed": int(seed)} if seed is not None else {})}
 
 
-def residuals(spec: FitSpec, summary: dict, folder: Path | None) -> dict:
-    """Relative residuals of one evaluated candidate (weights applied), by name."""
-    out = {}
-    for k, target in spec.targets.items():
-        v = summary.get(k)
-        out[k] = spec.weights[k] * ((float(v) - target) / abs(target) if isinstance(v, (int, float)) and math.isfinite(v) else 1.0)
-    if spec.reference is not None:
-        from .reference import compare_reference, read_reference
-        from .runfolder import read_curve
+def reference_residuals(spec: FitSpec, summary: dict, folder: Path | None) -> dict:
+    """One run's residuals against the fit's reference curve (weights applied): the RMS force difference over the
+    measured peak, and the elongation-at-break difference over the measured one (1 each where the run has none)."""
+    from .reference import compare_reference, read_reference
+    from .runfolder import read_curve
 
-        ref = read_reference(spec.reference)
-        if folder is not None and (folder / "curve.csv").exists():
-            columns, rows = read_curve(folder)
-            d, f = rows[:, columns.index("displacement_m")], rows[:, columns.index("force_N")]
-            gauge = summary.get("inputs", {}).get("config", {}).get("length_m") or 1.0
-            sep = summary.get("elongation_at_separation")
-            cmp = compare_reference(ref, d, f, gauge, sep)
-            rms = cmp.get("rms_force_error_N")
-            out["reference_curve"] = spec.reference_weight * (rms / max(ref.force_N.max(), 1e-300) if rms is not None else 1.0)
-            diff = cmp.get("elongation_at_break_difference")
-            out["reference_break"] = spec.reference_weight * (diff / cmp["elongation_at_break"] if diff is not None else 1.0)
-        else:
-            out["reference_curve"] = out["reference_break"] = spec.reference_weight
-    return out
+    if folder is None or not (folder / "curve.csv").exists():
+        return {"reference_curve": spec.reference_weight, "reference_break": spec.reference_weight}
+    ref = read_reference(spec.reference)
+    columns, rows = read_curve(folder)
+    d, f = rows[:, columns.index("displacement_m")], rows[:, columns.index("force_N")]
+    gauge = summary.get("inputs", {}).get("config", {}).get("length_m") or 1.0
+    cmp = compare_reference(ref, d, f, gauge, summary.get("elongation_at_separation"))
+    rms, diff = cmp.get("rms_force_error_N"), cmp.get("elongation_at_break_difference")
+    return {"reference_curve": spec.reference_weight * (rms / max(ref.force_N.max(), 1e-300) if rms is not None else 1.0),
+            "reference_break": spec.reference_weight * (diff / cmp["elongation_at_break"] if diff is not None else 1.0)}  # fmt: skip
 
 
-def evaluate(spec: FitSpec, x, trials_dir: str) -> dict:
-    """Run (or reuse) the trial of candidate ``x``; its cost and residuals. Runs on a Dask worker."""
+def _number(v) -> float | None:
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
+
+
+def run_candidate_trial(spec: FitSpec, x, seed: int | None, trials_dir: str) -> dict:
+    """Run (or reuse) one trial of candidate ``x`` (at ``seed``): its status, target values and reference residuals.
+    Runs on a Dask worker."""
     from .config import config_from_dict
     from .protocols import get
 
-    config = trial_config(spec, x)
+    config = trial_config(spec, x, seed)
     cfg = config_from_dict(get(spec.protocol).config_cls, config, source="fit candidate")
     folder = Path(trials_dir) / f"trial-{config_key(spec.protocol, cfg)}"
     summary = trial_finished(folder)
     status = summary["status"] if summary else None
     if summary is None:
         r = run_trial(spec.protocol, config, str(folder), write_usd=spec.write_usd, pictures=spec.write_pictures)
-        summary, status = r["summary"], r["status"]
-    res = residuals(spec, summary or {}, folder) if status not in ("failed",) else {k: 10.0 for k in spec.targets}
+        summary, status = r["summary"] or {}, r["status"]
+    values = {k: _number(summary.get(k)) for k in spec.targets}
+    ref = reference_residuals(spec, summary, folder) if spec.reference is not None and status != "failed" else {}
+    return {"seed": seed, "status": status, "values": values, "reference": ref, "folder": folder.name}
+
+
+def combine_trials(spec: FitSpec, x, trials: list) -> dict:
+    """One candidate's evaluation from its trials (one per seed): each target's residual is that of the mean of its
+    runs' values, each reference residual the mean of its runs'; weights applied. A candidate any of whose trials
+    failed costs 10 per target, as a failed run does."""
+    means = {k: [v for v in (t["values"][k] for t in trials) if v is not None] for k in spec.targets}
+    stats = {}
+    for k, vals in means.items():
+        n = len(vals)
+        sd = float(np.std(vals, ddof=1)) if n > 1 else None
+        stats[k] = {"mean": float(np.mean(vals)) if n else None, "sd": sd, "sem": sd / math.sqrt(n) if sd is not None else None,
+                    "runs": n}  # fmt: skip
+    failed = [t for t in trials if t["status"] == "failed"]
+    if failed:
+        res = {k: 10.0 for k in spec.targets}
+    else:
+        res = {}
+        for k, target in spec.targets.items():
+            m = stats[k]["mean"] if stats[k]["runs"] == len(trials) else None  # a run without the value counts as a miss
+            res[k] = spec.weights[k] * ((m - target) / abs(target) if m is not None else 1.0)
+        for k in sorted({k for t in trials for k in t["reference"]}):
+            res[k] = float(np.mean([t["reference"][k] for t in trials]))
     cost = float(sum(v * v for v in res.values())) if res else 1e9
-    return {"x": [float(v) for v in x], "cost": cost, "status": status, "residuals": res, "folder": folder.name}
+    statuses = sorted({t["status"] for t in trials}, key=str)
+    return {"x": [float(v) for v in x], "cost": cost, "status": "failed" if failed else "/".join(map(str, statuses)),
+            "residuals": res, "targets": stats, "seeds": [t["seed"] for t in trials], "trials": trials,
+            "folder": trials[0]["folder"]}  # fmt: skip
 
 
 def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int | None = None, client=None) -> dict:
@@ -206,10 +250,15 @@ def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int |
         client, own = make_client(scheduler, workers)
     t0 = time.perf_counter()
 
+    seeds = spec.seeds or (None,)
+
     def parallel_map(_func, xs):
         xs = [np.asarray(x, dtype=float) for x in xs]
-        futures = client.map(evaluate, [spec] * len(xs), xs, [str(trials.resolve())] * len(xs), pure=False)
-        records = client.gather(futures)
+        jobs = [(x, seed) for x in xs for seed in seeds]  # every candidate's seeds, all at once on the cluster
+        futures = client.map(run_candidate_trial, [spec] * len(jobs), [x for x, _ in jobs], [seed for _, seed in jobs],
+                             [str(trials.resolve())] * len(jobs), pure=False)  # fmt: skip
+        runs = client.gather(futures)
+        records = [combine_trials(spec, x, runs[i * len(seeds):(i + 1) * len(seeds)]) for i, x in enumerate(xs)]
         history.extend(records)
         best = min(r["cost"] for r in history)
         print(f"fit: {len(history)} evaluations, best cost {best:.4g}, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
@@ -232,15 +281,23 @@ def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int |
     best = min(history, key=lambda r: r["cost"])
     fitted = dict(zip(spec.names, best["x"]))
     write_fitted_toml(out / "fitted.toml", spec, fitted)
-    summary = trial_finished(trials / best["folder"]) or {}
-    if summary.get("pictures"):  # drawn without pictures: the best trial gets its own
-        from .protocols import replot
+    best_folders = [trials / t["folder"] for t in best["trials"]]
+    summary = trial_finished(best_folders[0]) or {}
+    for folder in best_folders:  # drawn without pictures: the best candidate's trials get theirs
+        if (trial_finished(folder) or {}).get("pictures"):
+            from .protocols import replot
 
-        try:
-            replot(trials / best["folder"])
-        except Exception as exc:  # noqa: BLE001 - the fit's result stands without the pictures
-            print(f"fit: could not draw the best trial's pictures ({type(exc).__name__}: {exc}); `mulchwarp replot "
-                  f"{trials / best['folder']}` draws them", file=sys.stderr, flush=True)  # fmt: skip
+            try:
+                replot(folder)
+            except Exception as exc:  # noqa: BLE001 - the fit's result stands without the pictures
+                print(f"fit: could not draw the best trial's pictures ({type(exc).__name__}: {exc}); `mulchwarp replot "
+                      f"{folder}` draws them", file=sys.stderr, flush=True)  # fmt: skip
+    targets = {}
+    for k, v in spec.targets.items():
+        st = best["targets"][k]
+        targets[k] = {"target": v, "fitted": st["mean"]}
+        if spec.seeds:
+            targets[k].update(sd=st["sd"], sem=st["sem"], runs=st["runs"], per_seed={str(t["seed"]): t["values"][k] for t in best["trials"]})
     report = {
         "protocol": spec.protocol,
         "parameters": fitted,
@@ -248,32 +305,49 @@ def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int |
         "bounds": dict(zip(spec.names, spec.bounds)),
         "cost": best["cost"],
         "residuals": best["residuals"],
-        "targets": {k: {"target": v, "fitted": summary.get(k)} for k, v in spec.targets.items()},
+        "targets": targets,
+        "seeds": list(spec.seeds),
         "evaluations": len(history),
+        "trials_run": len(history) * max(1, len(spec.seeds)),
         "generations": int(res.nit),
         "optimizer": {"method": "scipy.optimize.differential_evolution", **opt, "message": str(res.message)},
         "wall_s": time.perf_counter() - t0,
         "best_trial": best["folder"],
+        "best_trials": [f.name for f in best_folders],
     }
+    notes = []
+    if len(spec.seeds) > 1 and spec.targets and all(r["targets"][k]["sd"] in (0.0, None) for r in history for k in spec.targets):
+        notes.append(f"every candidate's {len(spec.seeds)} seeds gave the same target values: the seed changes nothing in this "
+                     f"{spec.protocol} config (leave seeds out, and the fit runs {len(spec.seeds)} x faster)")  # fmt: skip
+    report["notes"] = notes
     write_json_atomic(out / "fit.json", report)
-    plot_fit(out / "fit.png", spec, trials / best["folder"], summary)
-    lines = [f"fit of {spec.protocol}: {len(history)} evaluations in {report['wall_s']:.0f} s, cost {best['cost']:.4g}"]
+    plot_fit(out / "fit.png", spec, best_folders, best, history)
+    over = f" over seeds {list(spec.seeds)}" if spec.seeds else ""
+    lines = [f"fit of {spec.protocol}{over}: {len(history)} evaluations ({report['trials_run']} runs) in {report['wall_s']:.0f} s, "
+             f"cost {best['cost']:.4g}"]  # fmt: skip
     lines += [f"  {k} = {v:.6g} (start {s:.6g})" for (k, v), s in zip(fitted.items(), spec.start)]
-    lines += [f"  {k}: target {v['target']:.6g}, fitted {v['fitted'] if v['fitted'] is None else format(v['fitted'], '.6g')}"
-              for k, v in report["targets"].items()]  # fmt: skip
+    for k, v in targets.items():
+        got = "none" if v["fitted"] is None else format(v["fitted"], ".6g")
+        spread = f" (mean of {v['runs']} runs, sd {v['sd']:.3g}, standard error {v['sem']:.3g})" if v.get("sd") is not None else ""
+        lines.append(f"  {k}: target {v['target']:.6g}, fitted {got}{spread}")
+    lines += [f"note: {n}" for n in notes]
     report["text"] = "\n".join(lines)
     return report
 
 
 def _write_history(path: Path, spec: FitSpec, history: list) -> None:
+    """history.csv: a row per candidate (its parameters, cost, residuals; with seeds each target's mean and sd over them)."""
     keys = sorted({k for r in history for k in r["residuals"]})
+    spread = [(k, stat) for k in spec.targets for stat in ("mean", "sd")] if spec.seeds else []
     tmp = path.with_name(f".{path.name}.tmp")
     with open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["evaluation", *spec.names, "cost", "status", *(f"residual_{k}" for k in keys), "trial"])
+        w.writerow(["evaluation", *spec.names, "cost", "status", *(f"residual_{k}" for k in keys), *(f"{stat}_{k}" for k, stat in spread),
+                    "trial" if not spec.seeds else "trials"])  # fmt: skip
         for i, r in enumerate(history):
             w.writerow([i, *(f"{v:.9g}" for v in r["x"]), f"{r['cost']:.9g}", r["status"], *(f"{r['residuals'].get(k, float('nan')):.6g}"
-                        for k in keys), r["folder"]])  # fmt: skip
+                        for k in keys), *("" if r["targets"][k][stat] is None else f"{r['targets'][k][stat]:.6g}" for k, stat in spread),
+                        " ".join(t["folder"] for t in r["trials"])])  # fmt: skip
     os.replace(tmp, path)
 
 
@@ -292,6 +366,9 @@ def _toml_value(v) -> str:
 def write_fitted_toml(path: Path, spec: FitSpec, fitted: dict) -> None:
     """A config TOML (the base plus the fitted values) that `mulchwarp PROTOCOL --config` runs."""
     lines = [f"# fitted by mulchwarp fit {spec.source}; run: mulchwarp {spec.protocol} --config {path.name}"]
+    if spec.seeds:
+        lines.append(f"# fitted over seeds {list(spec.seeds)}: the targets are the mean of a run per seed, and one run (any --seed) "
+                     f"scatters about that mean (fit.json: each target's sd)")  # fmt: skip
     for k, v in spec.base.items():
         if k not in fitted:
             lines.append(f"{k} = {_toml_value(v)}")
@@ -302,39 +379,75 @@ def write_fitted_toml(path: Path, spec: FitSpec, fitted: dict) -> None:
     os.replace(tmp, path)
 
 
-def plot_fit(path: Path, spec: FitSpec, best_folder: Path, summary: dict) -> None:
-    """fit.png: the fitted run's curve over the measured one, and each target against its fitted value."""
+def plot_fit(path: Path, spec: FitSpec, best_folders: list, best: dict, history: list) -> None:
+    """fit.png: the fitted run's force curve over the measured one (protocols whose --reference is a force curve), each
+    target against its fitted value (with seeds: the mean, the sd as a bar and each seed's run as a dot), and the
+    fit's path: with one parameter each candidate's first target against it, else the cost of every evaluation."""
     from .outputs import _pyplot, _save
+    from .protocols import get
     from .runfolder import read_curve
 
     plt = _pyplot()
-    ncol = 1 + bool(spec.targets)
-    fig, axes = plt.subplots(1, ncol, figsize=(6.5 * ncol, 4.2), squeeze=False, layout="constrained")
-    ax = axes[0, 0]
-    if (best_folder / "curve.csv").exists():
-        columns, rows = read_curve(best_folder)
-        ax.plot(rows[:, columns.index("displacement_m")] * 1e3, rows[:, columns.index("force_N")], label="fitted (mulchwarp)")
-    if spec.reference is not None:
-        from .reference import read_reference
+    curve = get(spec.protocol).read_reference is None  # its runs' curve.csv is the force curve a reference would be
+    ncol = 1 + curve + bool(spec.targets)
+    fig, axes = plt.subplots(1, ncol, figsize=(5.6 * ncol, 4.2), squeeze=False, layout="constrained")
+    axes = list(axes[0])
+    if curve:
+        ax = axes.pop(0)
+        for i, folder in enumerate(best_folders):
+            if (folder / "curve.csv").exists():
+                columns, rows = read_curve(folder)
+                label = "fitted (mulchwarp)" if len(best_folders) == 1 else f"fitted, seed {best['seeds'][i]}"
+                ax.plot(rows[:, columns.index("displacement_m")] * 1e3, rows[:, columns.index("force_N")], label=label, lw=1.2)
+        if spec.reference is not None:
+            from .reference import read_reference
 
-        ref = read_reference(spec.reference)
-        ax.plot(ref.displacement_m * 1e3, ref.force_N, "k--", label="measured")
-    ax.set_xlabel("displacement [mm]")
-    ax.set_ylabel("force [N]")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title("curve", fontsize=10)
+            ref = read_reference(spec.reference)
+            ax.plot(ref.displacement_m * 1e3, ref.force_N, "k--", label="measured")
+        ax.set_xlabel("displacement [mm]")
+        ax.set_ylabel("force [N]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        ax.set_title("curve", fontsize=10)
     if spec.targets:
-        ax = axes[0, 1]
+        ax = axes.pop(0)
         names = list(spec.targets)
         target = np.array([spec.targets[k] for k in names])
-        got = np.array([summary.get(k) if isinstance(summary.get(k), (int, float)) else np.nan for k in names], dtype=float)
+        st = [best["targets"][k] for k in names]
+        got = np.array([np.nan if s["mean"] is None else s["mean"] for s in st], dtype=float)
+        sd = np.array([np.nan if s["sd"] is None else s["sd"] for s in st], dtype=float)
         pos = np.arange(len(names))
         ax.bar(pos - 0.2, np.ones(len(names)), 0.4, label="target")
-        ax.bar(pos + 0.2, got / target, 0.4, label="fitted")
+        ax.bar(pos + 0.2, got / np.abs(target), 0.4, yerr=sd / np.abs(target) if spec.seeds else None, capsize=4,
+               label="fitted" + (f" (mean +- sd of {len(spec.seeds)} seeds)" if spec.seeds else ""))  # fmt: skip
+        if spec.seeds:
+            for i, k in enumerate(names):
+                vals = [t["values"][k] for t in best["trials"] if t["values"][k] is not None]
+                ax.plot(np.full(len(vals), i + 0.2), np.array(vals) / abs(target[i]), "k.", ms=5)
         ax.set_xticks(pos, names, rotation=20, fontsize=8)
         ax.set_ylabel("value / target")
         ax.legend(fontsize=8)
         ax.set_title("targets", fontsize=10)
+    ax = axes.pop(0)
+    if len(spec.names) == 1 and spec.targets:  # the response the fit walked along, and where it crosses the target
+        k, name = next(iter(spec.targets)), spec.names[0]
+        xs = np.array([r["x"][0] for r in history])
+        ys = np.array([np.nan if r["targets"][k]["mean"] is None else r["targets"][k]["mean"] for r in history], dtype=float)
+        err = np.array([np.nan if r["targets"][k]["sd"] is None else r["targets"][k]["sd"] for r in history], dtype=float)
+        ax.errorbar(xs, ys, yerr=err if spec.seeds else None, fmt="o", ms=4, capsize=3, alpha=0.7,
+                    label="candidates" + (" (mean +- sd over the seeds)" if spec.seeds else ""))  # fmt: skip
+        ax.axhline(spec.targets[k], color="k", ls="--", lw=1, label=f"target {spec.targets[k]:g}")
+        ax.plot([best["x"][0]], [best["targets"][k]["mean"]], "r*", ms=12, label=f"fitted {name} = {best['x'][0]:.4g}")
+        ax.set_xlabel(name)
+        ax.set_ylabel(k)
+        ax.set_title("the fit's candidates", fontsize=10)
+    else:
+        ax.semilogy(np.arange(len(history)), [max(r["cost"], 1e-300) for r in history], "o", ms=3)
+        ax.set_xlabel("evaluation")
+        ax.set_ylabel("cost")
+        ax.set_title("cost of every evaluation", fontsize=10)
+    ax.grid(alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8)
     _save(fig, path)
     plt.close(fig)

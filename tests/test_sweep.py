@@ -368,3 +368,67 @@ def test_every_shipped_sweep_spec_loads_and_its_trials_validate(name, tmp_path):
     plot_sweep(tmp_path, spec, trials, results)
     assert (tmp_path / "sweep.png").stat().st_size > 0
     assert (tmp_path / "statistics.json").exists() == bool(spec.seeds)
+
+
+def test_a_fit_over_seeds_judges_each_candidate_by_the_mean_of_its_seeds_runs(tmp_path, client):
+    """seeds = [0, 1]: every candidate runs once per seed (a Weibull strength scatter, so the two runs differ), and its
+    cost is that of the mean peak force. Checked against the trial folders' own files: each history row's two trials
+    hold its parameter at seeds 0 and 1, and its mean, sd, residual and cost follow from their summary.json."""
+    from mulchwarp.fit import load_fit_spec, run_fit
+
+    spec_path = tmp_path / "fit.toml"
+    body = (f'protocol = "tensile"\nseeds = [0, 1]\n[base]\n{BASE}weibull_modulus = 4\n[parameters]\nbond_strength_MPa = [8.0, 16.0]\n'
+            '[targets]\npeak_force_N = 0.05\n[optimizer]\nmaxiter = 1\npopsize = 2\nseed = 0\n')  # fmt: skip
+    spec_path.write_text(body)
+    report = run_fit(load_fit_spec(spec_path), tmp_path / "fit", client=client)
+    history = _rows(tmp_path / "fit" / "history.csv")
+    assert len(history) == report["evaluations"] == 10 and report["trials_run"] == 20
+    trials = tmp_path / "fit" / "trials"
+    spread = []
+    for row in history:
+        folders = row["trials"].split()
+        assert len(folders) == 2
+        configs = [json.loads((trials / f / "config.resolved.json").read_text())["config"] for f in folders]
+        assert [c["seed"] for c in configs] == [0, 1]
+        assert all(c["bond_strength_Pa"] == pytest.approx(1e6 * float(row["bond_strength_MPa"])) for c in configs)
+        peaks = [json.loads((trials / f / "summary.json").read_text())["peak_force_N"] for f in folders]
+        spread.append(abs(peaks[0] - peaks[1]) / max(peaks))
+        assert float(row["mean_peak_force_N"]) == pytest.approx(np.mean(peaks), rel=1e-5)
+        assert float(row["sd_peak_force_N"]) == pytest.approx(np.std(peaks, ddof=1), rel=1e-5, abs=1e-12)
+        assert float(row["residual_peak_force_N"]) == pytest.approx((np.mean(peaks) - 0.05) / 0.05, rel=1e-5, abs=1e-9)
+        assert float(row["cost"]) == pytest.approx(((np.mean(peaks) - 0.05) / 0.05) ** 2, rel=1e-5, abs=1e-12)
+    assert max(spread) > 0.01  # the seeds draw different films, so the mean is not one run's value
+    best = min(history, key=lambda r: float(r["cost"]))
+    fitted = report["targets"]["peak_force_N"]
+    peaks = [json.loads((trials / f / "summary.json").read_text())["peak_force_N"] for f in best["trials"].split()]
+    assert fitted["fitted"] == pytest.approx(np.mean(peaks)) and fitted["runs"] == 2
+    assert fitted["sem"] == pytest.approx(np.std(peaks, ddof=1) / np.sqrt(2))
+    assert report["best_trials"] == best["trials"].split() and not report["notes"]
+    assert "fitted over seeds [0, 1]" in (tmp_path / "fit" / "fitted.toml").read_text()
+    import tomllib
+
+    fitted_config = tomllib.loads((tmp_path / "fit" / "fitted.toml").read_text())
+    assert "seed" not in fitted_config and fitted_config["bond_strength_MPa"] == report["parameters"]["bond_strength_MPa"]
+    for folder in report["best_trials"]:  # both of the best candidate's runs get their pictures
+        assert (trials / folder / "curve.png").exists()
+    # without a strength scatter the seed changes nothing: the fit says so
+    spec_path.write_text(body.replace("weibull_modulus = 4\n", "").replace("maxiter = 1", "maxiter = 0"))
+    report = run_fit(load_fit_spec(spec_path), tmp_path / "fit-plain", client=client)
+    assert len(report["notes"]) == 1 and "the seed changes nothing" in report["notes"][0]
+
+
+def test_fit_spec_seeds_are_checked(tmp_path):
+    from mulchwarp.fit import load_fit_spec
+
+    path = tmp_path / "fit.toml"
+    tail = f'[base]\n{BASE}[parameters]\nyoungs_modulus_MPa = [4.0, 12.0]\n[targets]\nmodulus_MPa = 6.8\n'
+    for seeds, message in (("[0, 0]", "lists a seed twice"), ("[0, -1]", "integers >= 0"), ('"0"', "integers >= 0")):
+        path.write_text(f'protocol = "tensile"\nseeds = {seeds}\n{tail}')
+        with pytest.raises(InputError, match=message):
+            load_fit_spec(path)
+    with_seed = tail.replace("[parameters]", "seed = 3\n[parameters]")
+    path.write_text(f'protocol = "tensile"\nseeds = [0, 1]\n{with_seed}')
+    with pytest.raises(InputError, match=r"leave seed out of \[base\]"):
+        load_fit_spec(path)
+    path.write_text(f'protocol = "tensile"\nseeds = [0, 1]\n{tail}')
+    assert load_fit_spec(path).seeds == (0, 1)
