@@ -200,13 +200,13 @@ def run_candidate_trial(spec: FitSpec, x, seed: int | None, trials_dir: str) -> 
     cfg = config_from_dict(get(spec.protocol).config_cls, config, source="fit candidate")
     folder = Path(trials_dir) / f"trial-{config_key(spec.protocol, cfg)}"
     summary = trial_finished(folder)
-    status = summary["status"] if summary else None
+    status, reused = (summary["status"] if summary else None), summary is not None
     if summary is None:
         r = run_trial(spec.protocol, config, str(folder), write_usd=spec.write_usd, pictures=spec.write_pictures)
         summary, status = r["summary"] or {}, r["status"]
     values = {k: _number(summary.get(k)) for k in spec.targets}
     ref = reference_residuals(spec, summary, folder) if spec.reference is not None and status != "failed" else {}
-    return {"seed": seed, "status": status, "values": values, "reference": ref, "folder": folder.name}
+    return {"seed": seed, "status": status, "values": values, "reference": ref, "folder": folder.name, "reused": reused}
 
 
 def combine_trials(spec: FitSpec, x, trials: list) -> dict:
@@ -251,24 +251,49 @@ def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int |
     t0 = time.perf_counter()
 
     seeds = spec.seeds or (None,)
+    opt = spec.optimizer
+    per_generation = max(5, int(opt["popsize"]) * len(spec.names))  # scipy's population (at least 5)
+    most = per_generation * (int(opt["maxiter"]) + 1)
+    print(f"fit: at most {most} candidates ({per_generation} per generation, {int(opt['maxiter'])} generations after the first)"
+          + (f" x {len(seeds)} seeds = {most * len(seeds)} runs" if spec.seeds else "")
+          + f"; finished runs in {trials} are reused", file=sys.stderr, flush=True)  # fmt: skip
+    generation = [0]
 
     def parallel_map(_func, xs):
+        from dask.distributed import as_completed
+
         xs = [np.asarray(x, dtype=float) for x in xs]
         jobs = [(x, seed) for x in xs for seed in seeds]  # every candidate's seeds, all at once on the cluster
         futures = client.map(run_candidate_trial, [spec] * len(jobs), [x for x, _ in jobs], [seed for _, seed in jobs],
                              [str(trials.resolve())] * len(jobs), pure=False)  # fmt: skip
-        runs = client.gather(futures)
+        index = {f.key: i for i, f in enumerate(futures)}
+        runs, t_gen, ran = [None] * len(jobs), time.perf_counter(), 0
+        for done, fut in enumerate(as_completed(futures), start=1):  # a line per run: a generation can take an hour
+            i = index[fut.key]
+            runs[i] = r = fut.result()
+            x, seed = jobs[i]
+            elapsed = time.perf_counter() - t_gen
+            ran += not r["reused"]  # the ETA from the runs that ran (a reused one takes no time)
+            eta = f"ETA {elapsed / ran * (len(jobs) - done):.0f} s" if ran else "ETA after the first run"
+            got = ", ".join(f"{k} {'none' if v is None else format(v, '.4g')}" for k, v in {**r["values"], **r["reference"]}.items())
+            print(f"[fit generation {generation[0]}: {done}/{len(jobs)}] {r['folder']} "
+                  + ", ".join(f"{k}={v:.4g}" for k, v in zip(spec.names, x)) + (f" seed {seed}" if seed is not None else "")
+                  + f": {r['status']}" + (f", {got}" if got else "") + (" (reused)" if r["reused"] else "")
+                  + f"; {elapsed:.0f} s, {eta}", file=sys.stderr, flush=True)  # fmt: skip
+        generation[0] += 1
         records = [combine_trials(spec, x, runs[i * len(seeds):(i + 1) * len(seeds)]) for i, x in enumerate(xs)]
         history.extend(records)
-        best = min(r["cost"] for r in history)
-        print(f"fit: {len(history)} evaluations, best cost {best:.4g}, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+        best = min(history, key=lambda r: r["cost"])
+        means = ", ".join(f"{k} {'none' if v['mean'] is None else format(v['mean'], '.4g')}" for k, v in best["targets"].items())
+        print(f"fit: {len(history)} evaluations, best cost {best['cost']:.4g} at "
+              + ", ".join(f"{k}={v:.4g}" for k, v in zip(spec.names, best["x"])) + (f" ({means})" if means else "")
+              + f", {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)  # fmt: skip
         _write_history(out / "history.csv", spec, history)
         return [r["cost"] for r in records]
 
     def cost(x):  # only for scipy's bookkeeping; every evaluation goes through parallel_map
         return parallel_map(None, [x])[0]
 
-    opt = spec.optimizer
     try:
         res = differential_evolution(cost, bounds=list(spec.bounds), x0=np.asarray(spec.start), maxiter=int(opt["maxiter"]),
                                      popsize=int(opt["popsize"]), seed=int(opt["seed"]), tol=float(opt["tol"]),
