@@ -90,14 +90,15 @@ def test_rolling_resistance_and_friction_steepen_the_heap(tmp_path, caplog):
                     "film_stable_mass_node_steps", "kinetic_energy_J", "elastic_energy_J", "load_pace"}  # (zeros: the tube's drag is the soil's)
     assert not film_columns & set(header) and {"tube_soil_force_z_N", "soil_body_overlap_ratio", "heap_height_m"} <= set(header)
     assert high["max_soil_body_overlap_ratio"] < 0.1
-    # the run is expected to stop by the time the tube has risen past the settled fill's top and the settle time has
-    # passed (the announced time and the progress count to there): each of the three did, well before the planned end
+    # the run is expected to stop by the time the tube has risen past the top of a cone of the fill's volume at 40 deg
+    # and the settle time has passed (the announced time and the progress count to there): each of the three did, well
+    # before the planned end, and not much before the expected one (with the fill's top as the bound, 1.2-1.7 x later)
     from mulchwarp.protocol import expected_steps, planned_steps
 
     for kw, got in (({"soil_rolling_friction": 0.05}, low), ({"soil_rolling_friction": 0.4}, high),
                     ({"soil_friction": 0.1, "soil_rolling_friction": 0.4}, slippery)):  # fmt: skip
         spec = repose.build(repose.ReposeConfig(**SMALL, **kw)).spec
-        assert got["steps"] <= expected_steps(spec) < 0.6 * planned_steps(spec), kw
+        assert got["steps"] <= expected_steps(spec) < min(0.6 * planned_steps(spec), 1.3 * got["steps"]), kw
     # a soil-only run folder: the USD holds the soil and the tube; VTK export writes the soil
     from mulchwarp.usd import read_run_usd
     from mulchwarp.vtk import export_vtk

@@ -135,10 +135,12 @@ def build(config: ReposeConfig | None = None, log=print) -> ProtocolSetup:
     state, control = _settled_fill(cfg, model, solver, dt, log)
     speed = cfg.lift_speed_m_s * cfg.speedup
     rows_per_s = cfg.frames / (height / speed + cfg.settle_time_s)
-    # the heap stands no higher than the settled fill: the tube clears it by the time its bottom is 0.5 mm above the
-    # fill's top (HeapAtRest), and the run stops settle_time_s later at the latest, at the next row
+    # the tube clears the heap by the time its bottom is 0.5 mm above the heap's top (HeapAtRest), and the run stops
+    # settle_time_s later at the latest, at the next row. A cohesionless heap stands no higher than a cone of the fill's
+    # bulk volume at EXPECTED_STEEPEST_DEG (the fill's column drains before the tube clears it); a cohesive one no
+    # higher than the fill
     fill_top_m = float(np.max(state.soil_pos.numpy()[~fixed, 2]))
-    clear_lift_m = max(0.0, fill_top_m + 0.5e-3 - bottom)
+    clear_lift_m = max(0.0, min(fill_top_m, heap_top_bound_m(cfg, fill_top_m)) + 0.5e-3 - bottom)
     max_elongation = 1.0 + cfg.settle_time_s * speed / height
     expected_elongation = (clear_lift_m + cfg.settle_time_s * speed) / height + max_elongation / max(1, cfg.frames)
     spec = ProtocolSpec(
@@ -189,6 +191,23 @@ def _settled_fill(cfg, model, solver, dt, log=print):
                    material, pair, cfg.body_pair(), settle_time_s=0.6)  # fmt: skip
     state, control, _ = settle_and_keep(path, model, solver, spec, "repose: filling the tube", log, measure=False)
     return state, control
+
+
+#: The steepest angle a cohesionless heap of this test is expected to stand at, for the run's expected end: the
+#: calibration sweeps' steepest is 32 deg (mu 0.5, mu_r 0.3; docs/soil.md). A steeper heap runs past the expected
+#: end, which the progress says, and counts on to the planned one.
+EXPECTED_STEEPEST_DEG = 40.0
+
+
+def heap_top_bound_m(cfg: ReposeConfig, fill_top_m: float) -> float:
+    """The highest top the heap is expected to stand at: the fill's top for a cohesive soil, else the apex of a cone
+    of the settled fill's bulk volume (the tube's cross-section times the fill's height above the floor or the rough
+    base) at EXPECTED_STEEPEST_DEG, h = (3 a^2 H tan^2 theta)^(1/3), on the same floor."""
+    if cfg.soil_cohesion_J_m3 > 0.0:
+        return fill_top_m
+    floor = 2.0 * cfg.particle_radius_m if cfg.rough_base else 0.0
+    a, fill = 0.5 * cfg.cylinder_diameter_m, max(0.0, fill_top_m - floor)
+    return floor + (3.0 * a * a * fill * math.tan(math.radians(EXPECTED_STEEPEST_DEG)) ** 2) ** (1.0 / 3.0)
 
 
 class HeapAtRest:
