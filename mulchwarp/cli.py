@@ -37,10 +37,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "(not bit for bit)")  # fmt: skip
     add_checkpoint_arguments(p)
     p = sub.add_parser("inspect", help="summarize a run folder (how it ended, its results, its USD) or a sweep folder")
-    p.add_argument("path", help="RUN.usd[c|a], a run folder or a sweep folder")
+    p.add_argument("path", help="RUN.usd[c|a], a run folder, a sweep folder or a fit folder")
     p = sub.add_parser("replot", help="redraw the pictures of a run folder from its files (and its summary, if missing), "
-                                      "or a sweep folder's sweep.png and statistics from its finished trials")
-    p.add_argument("path", help="a run folder of any protocol, or a sweep folder")
+                                      "or a sweep folder's sweep.png and statistics from its finished trials, "
+                                      "or a fit folder's fit.png")
+    p.add_argument("path", help="a run folder of any protocol, a sweep folder or a fit folder")
     p.add_argument("--animate", action="store_true", help="also write animation.gif from the run's USD frames")
     p = sub.add_parser("sweep", help="run a parameter sweep on Dask (a LocalCluster by default)")
     p.add_argument("spec", help="sweep spec (TOML): protocol, [base], [grid], [sample], seeds")
@@ -125,6 +126,13 @@ def _replot(path, animate: bool = False) -> int:
         done, total = replot_sweep(path)
         print(f"sweep pictures redrawn in {path} from {done} of {total} trials" + (" (the others unfinished)" if done < total else ""))
         return 0
+    from .fit import is_fit_folder, replot_fit
+
+    if is_fit_folder(path):  # a fit folder: fit.png from its spec, history.csv and trials
+        if animate:
+            raise InputError("--animate draws a run's frames: give it a trial folder of the fit, not the fit folder")
+        print(f"fit picture redrawn: {replot_fit(path)}")
+        return 0
     replot(path, animate=animate)
     print(f"pictures redrawn in {path}" + (" (and animation.gif)" if animate else ""))
     return 0
@@ -187,6 +195,10 @@ def _describe(path) -> str:
         from .sweep import describe_sweep
 
         return "\n".join(describe_sweep(path))
+    from .fit import describe_fit, is_fit_folder
+
+    if Path(path).is_dir() and is_fit_folder(path):  # a fit folder
+        return "\n".join(describe_fit(path))
     folder = describe_folder(path) if Path(path).is_dir() else []  # what the run's own files say, USD or not
     try:
         text = describe_run(path)

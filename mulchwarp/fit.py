@@ -67,6 +67,10 @@ from .errors import InputError, require_bool
 from .jsonio import write_json_atomic
 from .sweep import config_key, load_toml, make_client, run_trial, trial_finished
 
+#: The fit folder's copy of its spec, written when the fit starts: it marks a fit folder for `mulchwarp inspect`
+#: and `mulchwarp replot`, which rebuild the fit's candidates from it, history.csv and the trial folders.
+SPEC_NAME = "fit_spec.json"
+
 FIT_KEYS = {"protocol", "reference", "reference_weight", "base", "parameters", "start", "targets", "weights", "optimizer", "usd",
             "pictures", "seeds"}  # fmt: skip
 
@@ -244,6 +248,7 @@ def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int |
     out = Path(out_dir)
     trials = out / "trials"
     trials.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / SPEC_NAME, dataclasses.asdict(spec))  # what `inspect` and `replot` of the fit folder read
     history: list = []
     own = None
     if client is None:
@@ -476,3 +481,85 @@ def plot_fit(path: Path, spec: FitSpec, best_folders: list, best: dict, history:
         ax.legend(fontsize=8)
     _save(fig, path)
     plt.close(fig)
+
+
+def is_fit_folder(folder) -> bool:
+    return (Path(folder) / SPEC_NAME).is_file()
+
+
+def load_fit_folder(folder) -> tuple:
+    """(spec, history) of a fit folder: the spec from fit_spec.json, and each candidate of history.csv rebuilt from its
+    trial folders' summaries (read only: nothing runs), as the fit judged it."""
+    folder = Path(folder)
+    try:
+        data = json.loads((folder / SPEC_NAME).read_text())
+        spec = FitSpec(**{k: tuple(tuple(v) if isinstance(v, list) else v for v in data[k]) if k in ("names", "bounds", "start", "seeds")
+                          else data[k] for k in data})  # fmt: skip
+    except (OSError, ValueError, TypeError) as exc:
+        raise InputError(f"{folder / SPEC_NAME}: not a readable fit spec ({exc})") from None
+    history = []
+    path = folder / "history.csv"
+    if path.exists():
+        with open(path, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        for row in rows:
+            x = [float(row[k]) for k in spec.names]
+            names = (row.get("trials") or row.get("trial") or "").split()
+            history.append(combine_trials(spec, x, [_read_trial(spec, folder / "trials" / n, seed) for n, seed in
+                                                    zip(names, spec.seeds or (None,) * len(names))]))  # fmt: skip
+    return spec, history
+
+
+def _read_trial(spec: FitSpec, folder: Path, seed) -> dict:
+    summary = trial_finished(folder) or {}
+    status = summary.get("status", "unfinished")
+    values = {k: _number(summary.get(k)) for k in spec.targets}
+    ref = reference_residuals(spec, summary, folder) if spec.reference is not None and summary else {}
+    return {"seed": seed, "status": status, "values": values, "reference": ref, "folder": folder.name, "reused": True}
+
+
+def describe_fit(folder) -> list:
+    """Lines that say what a fit folder holds (``mulchwarp inspect FIT``): its protocol, parameters and targets, how far
+    it went, the best candidate with each target's mean (and spread over the seeds), and its files."""
+    folder = Path(folder)
+    spec, history = load_fit_folder(folder)
+    over = f" over seeds {list(spec.seeds)}" if spec.seeds else ""
+    lines = [f"fit of {spec.protocol}{over}: " + ", ".join(f"{k} in [{lo:g}, {hi:g}]" for k, (lo, hi) in zip(spec.names, spec.bounds))]
+    aims = [f"{k} = {v:g}" for k, v in spec.targets.items()] + ([f"reference {Path(spec.reference).name}"] if spec.reference else [])
+    lines.append("to: " + ", ".join(aims))
+    report = None
+    try:
+        report = json.loads((folder / "fit.json").read_text())
+    except (OSError, ValueError):
+        pass
+    runs = len(history) * max(1, len(spec.seeds))
+    if report is None:
+        lines.append(f"unfinished (or still running): {len(history)} candidates evaluated ({runs} runs); `mulchwarp fit {spec.source} --out {folder}` goes on "
+                     "from where it stopped (finished runs are reused)" if history else "unfinished: no candidate evaluated yet")  # fmt: skip
+    else:
+        lines.append(f"finished: {report['evaluations']} candidates ({report.get('trials_run', runs)} runs), {report['generations']} "
+                     f"generation{'s' * (report['generations'] != 1)} in {report['wall_s']:.0f} s")  # fmt: skip
+    if history:
+        best = min(history, key=lambda r: r["cost"])
+        lines.append(f"best (cost {best['cost']:.4g}): " + ", ".join(f"{k} = {v:.6g}" for k, v in zip(spec.names, best["x"])))
+        for k, target in spec.targets.items():
+            st = best["targets"][k]
+            got = "none" if st["mean"] is None else f"{st['mean']:.6g}"
+            spread = f" (mean of {st['runs']} runs, sd {st['sd']:.3g}, standard error {st['sem']:.3g})" if st["sd"] is not None else ""
+            lines.append(f"  {k}: target {target:g}, fitted {got}{spread}")
+        lines.append("  its trials: " + " ".join(t["folder"] for t in best["trials"]))
+    lines += [f"note: {n}" for n in (report or {}).get("notes", [])]
+    made = [n for n in ("fitted.toml", "fit.json", "history.csv", "fit.png") if (folder / n).exists()]
+    lines.append("files: " + ", ".join(made) + "; each trials/trial-<hash>/ is a run folder (inspect it)")
+    return lines
+
+
+def replot_fit(folder) -> Path:
+    """Redraw a fit folder's fit.png from its spec, history.csv and trial folders (as the fit drew it)."""
+    folder = Path(folder)
+    spec, history = load_fit_folder(folder)
+    if not history:
+        raise InputError(f"{folder}: no candidate evaluated yet (history.csv has none): nothing to draw")
+    best = min(history, key=lambda r: r["cost"])
+    plot_fit(folder / "fit.png", spec, [folder / "trials" / t["folder"] for t in best["trials"]], best, history)
+    return folder / "fit.png"

@@ -378,7 +378,7 @@ def test_a_fit_over_seeds_judges_each_candidate_by_the_mean_of_its_seeds_runs(tm
 
     spec_path = tmp_path / "fit.toml"
     body = (f'protocol = "tensile"\nseeds = [0, 1]\n[base]\n{BASE}weibull_modulus = 4\n[parameters]\nbond_strength_MPa = [8.0, 16.0]\n'
-            '[targets]\npeak_force_N = 0.05\n[optimizer]\nmaxiter = 1\npopsize = 2\nseed = 0\n')  # fmt: skip
+            '[targets]\npeak_force_N = 0.6\n[optimizer]\nmaxiter = 1\npopsize = 2\nseed = 0\n')  # fmt: skip
     spec_path.write_text(body)
     report = run_fit(load_fit_spec(spec_path), tmp_path / "fit", client=client)
     history = _rows(tmp_path / "fit" / "history.csv")
@@ -395,8 +395,8 @@ def test_a_fit_over_seeds_judges_each_candidate_by_the_mean_of_its_seeds_runs(tm
         spread.append(abs(peaks[0] - peaks[1]) / max(peaks))
         assert float(row["mean_peak_force_N"]) == pytest.approx(np.mean(peaks), rel=1e-5)
         assert float(row["sd_peak_force_N"]) == pytest.approx(np.std(peaks, ddof=1), rel=1e-5, abs=1e-12)
-        assert float(row["residual_peak_force_N"]) == pytest.approx((np.mean(peaks) - 0.05) / 0.05, rel=1e-5, abs=1e-9)
-        assert float(row["cost"]) == pytest.approx(((np.mean(peaks) - 0.05) / 0.05) ** 2, rel=1e-5, abs=1e-12)
+        assert float(row["residual_peak_force_N"]) == pytest.approx((np.mean(peaks) - 0.6) / 0.6, rel=1e-5, abs=1e-9)
+        assert float(row["cost"]) == pytest.approx(((np.mean(peaks) - 0.6) / 0.6) ** 2, rel=1e-5, abs=1e-12)
     assert max(spread) > 0.01  # the seeds draw different films, so the mean is not one run's value
     best = min(history, key=lambda r: float(r["cost"]))
     fitted = report["targets"]["peak_force_N"]
@@ -411,6 +411,15 @@ def test_a_fit_over_seeds_judges_each_candidate_by_the_mean_of_its_seeds_runs(tm
     assert "seed" not in fitted_config and fitted_config["bond_strength_MPa"] == report["parameters"]["bond_strength_MPa"]
     for folder in report["best_trials"]:  # both of the best candidate's runs get their pictures
         assert (trials / folder / "curve.png").exists()
+    # `mulchwarp inspect` and `replot` of the fit folder: rebuilt from its spec, history.csv and the trials' files
+    from mulchwarp.cli import _describe
+
+    text = _describe(tmp_path / "fit")
+    assert "fit of tensile over seeds [0, 1]: bond_strength_MPa in [8, 16]" in text and "finished: 10 candidates (20 runs)" in text
+    assert f"bond_strength_MPa = {float(best['bond_strength_MPa']):.6g}" in text, text
+    assert f"fitted {np.mean(peaks):.6g} (mean of 2 runs, sd {np.std(peaks, ddof=1):.3g}" in text, text
+    (tmp_path / "fit" / "fit.png").unlink()
+    assert main(["replot", str(tmp_path / "fit")]) == 0 and (tmp_path / "fit" / "fit.png").exists()
     # without a strength scatter the seed changes nothing: the fit says so
     spec_path.write_text(body.replace("weibull_modulus = 4\n", "").replace("maxiter = 1", "maxiter = 0"))
     report = run_fit(load_fit_spec(spec_path), tmp_path / "fit-plain", client=client)
