@@ -34,8 +34,11 @@ A fit spec::
     tol = 0.001
 
 The cost is the weighted sum of squared relative residuals: (value - target) / target for
-each target, and for a reference curve the RMS force difference over the common range /
-the measured peak plus the elongation-at-break difference / the measured one. Every
+each target, and for a reference the protocol's residuals of the comparison its run's summary holds
+(:attr:`mulchwarp.protocols.Protocol.reference_residuals`): for a force curve the RMS force difference over the
+common range / the measured peak plus the elongation-at-break difference / the measured one (a tine's draft has no
+break), for a heap profile the angle difference / the measured angle plus the rms height difference / the measured
+heap's height. Every
 generation's candidates run in parallel on the Dask cluster of :mod:`mulchwarp.sweep`
 (a LocalCluster by default); each candidate is a trial folder ``trials/trial-<hash>``, so a
 rerun reuses what finished. Writes ``fitted.toml`` (runs with ``mulchwarp PROTOCOL
@@ -97,7 +100,6 @@ def load_fit_spec(path, reference=None) -> FitSpec:
     """Read and validate a fit spec (bounds, start, targets; the base config is checked at the start and the bounds)."""
     from .config import config_from_dict
     from .protocols import get
-    from .reference import read_reference
 
     data = load_toml(path, "fit spec")
     unknown = set(data) - FIT_KEYS
@@ -134,14 +136,11 @@ def load_fit_spec(path, reference=None) -> FitSpec:
     if bad:
         raise InputError(f"{path}: weights for keys that are not targets: {sorted(bad)}")
     ref = reference or data.get("reference")
-    if ref is not None and get(protocol).read_reference is not None:  # the fit compares force-displacement curves
-        raise InputError(f"{path}: a fit compares force-displacement curves, and {protocol}'s --reference is another kind of "
-                         f"measurement; fit its summary's numbers as [targets] instead (e.g. angle_deg = 22)")  # fmt: skip
     if ref is not None:
         ref_path = Path(ref)
         if not ref_path.is_absolute() and reference is None:
             ref_path = Path(path).parent / ref_path
-        read_reference(ref_path)  # validated now, before anything runs
+        get(protocol).load_reference(ref_path)  # validated now, by the protocol's own reader, before anything runs
         ref = str(ref_path.resolve())
     if not targets and ref is None:
         raise InputError(f"{path}: nothing to fit to: give [targets] and/or reference = 'measured.csv'")
@@ -172,24 +171,6 @@ def trial_config(spec: FitSpec, x, seed: int | None = None) -> dict:
     return {**spec.base, **{k: float(v) for k, v in zip(spec.names, x)}, **({"seed": int(seed)} if seed is not None else {})}
 
 
-def reference_residuals(spec: FitSpec, summary: dict, folder: Path | None) -> dict:
-    """One run's residuals against the fit's reference curve (weights applied): the RMS force difference over the
-    measured peak, and the elongation-at-break difference over the measured one (1 each where the run has none)."""
-    from .reference import compare_reference, read_reference
-    from .runfolder import read_curve
-
-    if folder is None or not (folder / "curve.csv").exists():
-        return {"reference_curve": spec.reference_weight, "reference_break": spec.reference_weight}
-    ref = read_reference(spec.reference)
-    columns, rows = read_curve(folder)
-    d, f = rows[:, columns.index("displacement_m")], rows[:, columns.index("force_N")]
-    gauge = summary.get("inputs", {}).get("config", {}).get("length_m") or 1.0
-    cmp = compare_reference(ref, d, f, gauge, summary.get("elongation_at_separation"))
-    rms, diff = cmp.get("rms_force_error_N"), cmp.get("elongation_at_break_difference")
-    return {"reference_curve": spec.reference_weight * (rms / max(ref.force_N.max(), 1e-300) if rms is not None else 1.0),
-            "reference_break": spec.reference_weight * (diff / cmp["elongation_at_break"] if diff is not None else 1.0)}  # fmt: skip
-
-
 def _number(v) -> float | None:
     return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
 
@@ -204,13 +185,31 @@ def run_candidate_trial(spec: FitSpec, x, seed: int | None, trials_dir: str) -> 
     cfg = config_from_dict(get(spec.protocol).config_cls, config, source="fit candidate")
     folder = Path(trials_dir) / f"trial-{config_key(spec.protocol, cfg)}"
     summary = trial_finished(folder)
+    if summary is not None and spec.reference is not None and not _compared_with(summary, spec.reference):
+        summary = None  # finished without this reference (another fit's trial): run again, compared with it
     status, reused = (summary["status"] if summary else None), summary is not None
     if summary is None:
-        r = run_trial(spec.protocol, config, str(folder), write_usd=spec.write_usd, pictures=spec.write_pictures)
+        r = run_trial(spec.protocol, config, str(folder), write_usd=spec.write_usd, pictures=spec.write_pictures, reference=spec.reference)
         summary, status = r["summary"] or {}, r["status"]
+    return {**_trial_record(spec, summary, status, seed, folder.name), "reused": reused}
+
+
+def _compared_with(summary: dict, reference: str) -> bool:
+    file = (summary.get("reference") or {}).get("file")
+    return file is not None and Path(file).resolve() == Path(reference).resolve()
+
+
+def _trial_record(spec: FitSpec, summary: dict, status, seed, folder: str) -> dict:
+    """One trial's part of its candidate: its status, target values and reference residuals (weights applied), from
+    its summary (the protocol's comparison with the reference, :attr:`mulchwarp.protocols.Protocol.reference_residuals`)."""
+    from .protocols import get
+
     values = {k: _number(summary.get(k)) for k in spec.targets}
-    ref = reference_residuals(spec, summary, folder) if spec.reference is not None and status != "failed" else {}
-    return {"seed": seed, "status": status, "values": values, "reference": ref, "folder": folder.name, "reused": reused}
+    ref = {}
+    if spec.reference is not None and status != "failed":
+        comparison = summary.get("reference") if _compared_with(summary, spec.reference) else None
+        ref = {k: spec.reference_weight * v for k, v in get(spec.protocol).residuals_from_reference(comparison).items()}
+    return {"seed": seed, "status": status, "values": values, "reference": ref, "folder": folder}
 
 
 def combine_trials(spec: FitSpec, x, trials: list) -> dict:
@@ -471,6 +470,12 @@ def plot_fit(path: Path, spec: FitSpec, best_folders: list, best: dict, history:
         ax.set_xlabel(name)
         ax.set_ylabel(k)
         ax.set_title("the fit's candidates", fontsize=10)
+    elif len(spec.names) == 1:  # a reference alone: the cost the fit walked along
+        ax.semilogy([r["x"][0] for r in history], [max(r["cost"], 1e-300) for r in history], "o", ms=4, alpha=0.7, label="candidates")
+        ax.semilogy([best["x"][0]], [max(best["cost"], 1e-300)], "r*", ms=12, label=f"fitted {spec.names[0]} = {best['x'][0]:.4g}")
+        ax.set_xlabel(spec.names[0])
+        ax.set_ylabel("cost")
+        ax.set_title("the fit's candidates", fontsize=10)
     else:
         ax.semilogy(np.arange(len(history)), [max(r["cost"], 1e-300) for r in history], "o", ms=3)
         ax.set_xlabel("evaluation")
@@ -512,10 +517,7 @@ def load_fit_folder(folder) -> tuple:
 
 def _read_trial(spec: FitSpec, folder: Path, seed) -> dict:
     summary = trial_finished(folder) or {}
-    status = summary.get("status", "unfinished")
-    values = {k: _number(summary.get(k)) for k in spec.targets}
-    ref = reference_residuals(spec, summary, folder) if spec.reference is not None and summary else {}
-    return {"seed": seed, "status": status, "values": values, "reference": ref, "folder": folder.name, "reused": True}
+    return {**_trial_record(spec, summary, summary.get("status", "unfinished"), seed, folder.name), "reused": True}
 
 
 def describe_fit(folder) -> list:

@@ -136,6 +136,18 @@ def break_elongation(displacement_m: np.ndarray, force_N: np.ndarray, gauge_leng
     return float(displacement_m[np.flatnonzero(force_N >= BREAK_FORCE_FRACTION * force_N.max())[-1]] / gauge_length_m)
 
 
+def curve_residuals(comparison: dict) -> dict:
+    """A force curve's residuals for ``mulchwarp fit`` from :func:`compare_reference`'s result: the RMS force
+    difference over the measured peak, and, for a curve that ends in a break, the difference of the elongations at
+    break over the measured one. 1 where the run gives none (no common range, no break)."""
+    rms, peak = comparison.get("rms_force_error_N"), comparison.get("peak_force_N")
+    out = {"reference_curve": rms / max(peak, 1e-300) if rms is not None and peak is not None else 1.0}
+    if "elongation_at_break" in comparison or not comparison:  # a curve that breaks (not a tine's draft)
+        diff, measured = comparison.get("elongation_at_break_difference"), comparison.get("elongation_at_break")
+        out["reference_break"] = diff / measured if diff is not None and measured else 1.0
+    return out
+
+
 def compare_reference(reference: ReferenceCurve, displacement_m: np.ndarray, force_N: np.ndarray, gauge_length_m: float,
                       sim_break_elongation=None, breaks: bool = True) -> dict:  # fmt: skip
     """Compare the run's curve with a measured one: peak, elongation at break, RMS force error.

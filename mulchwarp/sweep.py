@@ -219,9 +219,11 @@ def trial_finished(folder: Path) -> dict | None:
     return summary if str(summary.get("postprocessing", "")).startswith("done") else None
 
 
-def run_trial(protocol_name: str, config: dict, folder: str, write_usd: bool = True, pictures: bool = True) -> dict:
+def run_trial(protocol_name: str, config: dict, folder: str, write_usd: bool = True, pictures: bool = True,
+              reference: str | None = None) -> dict:  # fmt: skip
     """Run one trial into ``folder`` (on a Dask worker or here); never raises: failures come back as a status.
-    ``pictures=False``: the run draws none (most of a small trial's wall time); ``replot`` draws them later."""
+    ``pictures=False``: the run draws none (most of a small trial's wall time); ``replot`` draws them later.
+    ``reference``: the measured file the run compares with (its summary's "reference"), as ``--reference``."""
     t0 = time.perf_counter()
     try:
         from ._warp import quiet_init
@@ -236,8 +238,8 @@ def run_trial(protocol_name: str, config: dict, folder: str, write_usd: bool = T
             cfg = dataclasses.replace(cfg, threads=1)  # a worker per core: two threads each would only contend
         summary = _resumed(folder, _trial_log(folder))  # a trial an earlier, killed sweep left half done goes on from its checkpoint
         if summary is None:
-            summary = protocol.run(cfg, out_dir=folder, write_usd=write_usd, progress=False, overwrite=True, pictures=pictures,
-                                   build_log=_trial_log(folder))  # fmt: skip
+            summary = protocol.run(cfg, out_dir=folder, reference=reference, write_usd=write_usd, progress=False, overwrite=True,
+                                   pictures=pictures, build_log=_trial_log(folder))  # fmt: skip
         return {"status": summary["status"], "message": summary.get("message", ""), "summary": strict_json(summary),
                 "wall_s": time.perf_counter() - t0}  # fmt: skip
     except Exception as exc:  # noqa: BLE001 - a failed trial is a result, not the end of the sweep

@@ -159,18 +159,39 @@ def test_fit_spec_switches_for_the_trials_outputs(tmp_path):
         load_fit_spec(path)
 
 
-def test_a_fit_refuses_a_reference_that_is_not_a_force_curve(tmp_path):
-    """The repose test's --reference is a heap profile; a fit compares force curves, so it says to fit targets instead
-    (before: read as a force curve, refused for its columns, or compared with the tube's drag)."""
-    from mulchwarp.fit import load_fit_spec
+def test_a_fit_takes_each_protocols_own_reference_and_its_residuals(tmp_path):
+    """The repose test's --reference is a heap profile: a fit takes it (read by the protocol's own reader), its trials
+    run compared with it, and its residuals are the heap's (angle and profile), from the comparison the trial's
+    summary holds. Before: refused (round 2 session 27), or read as a force curve."""
+    import math
+
+    from mulchwarp.fit import _trial_record, load_fit_spec
 
     (tmp_path / "heap.csv").write_text("radius_mm,height_mm\n0,9\n5,6\n10,3\n15,0\n")
     path = tmp_path / "fit.toml"
-    path.write_text('protocol = "repose"\nreference = "heap.csv"\n[parameters]\nsoil_rolling_friction = [0.0, 0.3]\n')
-    with pytest.raises(InputError, match=r"fit its summary's numbers as \[targets\] instead"):
+    path.write_text('protocol = "repose"\nreference = "heap.csv"\nreference_weight = 2.0\n[parameters]\nsoil_rolling_friction = [0.0, 0.3]\n')
+    spec = load_fit_spec(path)
+    assert spec.reference == str((tmp_path / "heap.csv").resolve()) and not spec.targets
+    (tmp_path / "curve.csv").write_text("displacement_mm,force_N\n0,0\n1,1\n")
+    path.write_text('protocol = "repose"\nreference = "curve.csv"\n[parameters]\nsoil_rolling_friction = [0.0, 0.3]\n')
+    with pytest.raises(InputError, match="radius"):  # a force curve is not a heap profile
         load_fit_spec(path)
-    path.write_text('protocol = "repose"\n[parameters]\nsoil_rolling_friction = [0.0, 0.3]\n[targets]\nangle_deg = 22\n')
-    assert load_fit_spec(path).targets == {"angle_deg": 22.0}
+    angle = math.degrees(math.atan(0.6))  # the measured flank: 9 mm over 15 mm
+    comparison = {"file": spec.reference, "angle_deg": angle, "angle_difference_deg": 3.0, "heap_height_m": 0.009,
+                  "rms_height_difference_m": 0.0012}  # fmt: skip
+    got = _trial_record(spec, {"status": "separated", "reference": comparison}, "separated", 0, "trial-x")["reference"]
+    assert got == pytest.approx({"reference_angle": 2.0 * 3.0 / angle, "reference_profile": 2.0 * 0.0012 / 0.009})
+    other = {**comparison, "file": str(tmp_path / "another.csv")}  # compared with another file: a miss, not its numbers
+    got = _trial_record(spec, {"status": "separated", "reference": other}, "separated", 0, "trial-x")["reference"]
+    assert got == {"reference_angle": 2.0, "reference_profile": 2.0}
+    # a force curve's: rms over the measured peak, and a break only where the curve breaks (not a tine's draft)
+    from mulchwarp.protocols import get
+
+    draft = {"file": "d.csv", "peak_force_N": 0.8, "peak_force_difference_N": 0.1, "rms_force_error_N": 0.2}
+    assert get("pickup").residuals_from_reference(draft) == pytest.approx({"reference_curve": 0.25})
+    tensile = {**draft, "elongation_at_break": 1.5, "elongation_at_break_difference": -0.3}
+    assert get("tensile").residuals_from_reference(tensile) == pytest.approx({"reference_curve": 0.25, "reference_break": -0.2})
+    assert get("tensile").residuals_from_reference({**draft, "elongation_at_break": 1.5}) == {"reference_curve": 0.25, "reference_break": 1.0}
 
 
 def test_a_curve_compared_with_itself_breaks_at_the_same_elongation():

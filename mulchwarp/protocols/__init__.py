@@ -45,6 +45,9 @@ class Protocol:
             and ``write_pictures`` compare with it); None: a force-displacement curve
             (:func:`mulchwarp.reference.read_reference`).
         reference_help: what ``--reference`` takes, for ``--help``.
+        reference_residuals: the run's comparison with its reference (summary.json's "reference") -> {name: relative
+            residual}, what ``mulchwarp fit`` minimizes with a reference; None: a force curve's
+            (:func:`mulchwarp.reference.curve_residuals`).
     """
 
     name: str
@@ -58,6 +61,13 @@ class Protocol:
     animation_view: str = "top"
     read_reference: Callable | None = None
     reference_help: str = "measured curve (displacement_m or displacement_mm, force_N) to overlay"
+    reference_residuals: Callable | None = None
+
+    def residuals_from_reference(self, comparison: dict | None) -> dict:
+        """{name: relative residual} of a run's comparison with its reference (an empty or missing one: 1 each)."""
+        from ..reference import curve_residuals
+
+        return (self.reference_residuals or curve_residuals)(comparison or {})
 
     def load_reference(self, path):
         """The measured reference in ``path``, read by this protocol's reader (an InputError if it is not one)."""

@@ -323,6 +323,15 @@ def compare_heap(reference, heap: dict) -> dict:
     return out
 
 
+def heap_residuals(comparison: dict) -> dict:
+    """A heap's residuals for ``mulchwarp fit`` from :func:`compare_heap`'s result: the angle difference over the
+    measured angle, and the rms height difference over the measured heap's height. 1 where the run gives none."""
+    angle, d_angle = comparison.get("angle_deg"), comparison.get("angle_difference_deg")
+    height, rms = comparison.get("heap_height_m"), comparison.get("rms_height_difference_m")
+    return {"reference_angle": d_angle / angle if d_angle is not None and angle else 1.0,
+            "reference_profile": rms / height if rms is not None and height else 1.0}  # fmt: skip
+
+
 def heap_on_base(pos: np.ndarray, radii: np.ndarray, free: np.ndarray) -> dict:
     """:func:`repose_angle` of the free particles, heights measured from the top of the rough base (the fixed ones)."""
     floor = float((pos[~free, 2] + radii[~free]).max()) if (~free).any() else 0.0
@@ -452,6 +461,7 @@ PROTOCOL = register(
         format_summary=format_summary,
         animation_view="side",
         read_reference=read_heap_profile,
+        reference_residuals=heap_residuals,
         reference_help="measured heap profile (radius_m or radius_mm, height_m or height_mm: the surface's height above the "
         "plate against the distance from the axis) to overlay on profile.png and compare: its angle by the same fit",
     )
