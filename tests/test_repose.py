@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from mulchwarp.protocols import repose
+from mulchwarp.reference import read_heap_profile
 
 SMALL = dict(cylinder_diameter_m=0.016, fill_height_m=0.02, lift_speed_m_s=0.05, settle_time_s=0.15, frames=30)
 
@@ -76,6 +77,13 @@ def test_rolling_resistance_and_friction_steepen_the_heap(tmp_path, caplog):
     assert ref["angle_difference_deg"] == pytest.approx(high["angle_deg"] - MEASURED_DEG, abs=1e-9)
     assert ref["heap_height_difference_m"] == pytest.approx(high["heap_height_m"] - 9e-3, abs=1e-12)
     rc, top = np.array(high["profile_r_m"]), np.array([np.nan if v is None else v for v in high["profile_top_m"]])
+    # the run's own profile as a measured one: read by the run's rule (the heap above 1.5 grain diameters, not above 5 %
+    # of its height, which took in the grains that ran out around it: 0.9 deg and 15 mm off on a default heap), it
+    # differs by 0
+    own = tmp_path / "own.csv"
+    own.write_text("radius_m,height_m\n" + "".join(f"{float(a)!r},{float(b)!r}\n" for a, b in zip(rc, top) if np.isfinite(b)))
+    self_cmp = repose.compare_heap(read_heap_profile(own), high)
+    assert self_cmp["angle_difference_deg"] == pytest.approx(0.0, abs=1e-9) and self_cmp["heap_radius_difference_m"] == 0.0
     both = np.isfinite(top) & (rc <= 24e-3)
     r_mm = np.linspace(0.0, 24.0, 25)  # the measured points, straight between them
     measured = np.interp(rc[both], r_mm * 1e-3, np.maximum(9.0 - r_mm * math.tan(math.radians(MEASURED_DEG)), 0.0) * 1e-3)

@@ -14,7 +14,7 @@ gives the angle ``atan(-slope)``. The floor is rough by default: a hexagonal lay
 grains out to 3.5 tube radii (``--no-rough-base``: the flat plate, on which spheres roll
 far). Reported with the heap's height and radius, the fit's
 residual, and the profile (``profile.png``, ``side.png`` at a few stages). ``--reference`` takes a measured heap's
-profile (:func:`mulchwarp.reference.read_heap_profile`), fitted by the same rule and compared (:func:`compare_heap`).
+profile (:func:`mulchwarp.reference.read_heap_profile`), read and fitted by the run's rule and compared (:func:`compare_heap`).
 
 curve.csv: time, the tube's travel (``displacement_m``), the soil's vertical drag on the
 tube (``force_N``), the heap height and the soil's kinetic energy.
@@ -258,14 +258,20 @@ def heap_profile(pos: np.ndarray, radii: np.ndarray, bin_m: float) -> tuple:
     return (np.arange(nb) + 0.5) * bin_m, h
 
 
+#: The heap is where its surface stands higher than this many mean grain diameters: lower, the grains that ran out
+#: lie a layer or two deep on the floor around it. A measured profile is read by the same rule (:func:`compare_heap`).
+HEAP_MIN_DIAMETERS = 1.5
+
+
 def repose_angle(pos: np.ndarray, radii: np.ndarray) -> dict:
     """The angle of repose [deg] from a line fitted to the heap's surface profile over FIT_RANGE of its radius."""
     d = 2.0 * float(np.mean(radii))
     rc, h = heap_profile(pos, radii, d)
-    ok = np.isfinite(h) & (h > 1.5 * d)  # the heap, not the single grains spread on the floor around it
+    low = HEAP_MIN_DIAMETERS * d
+    ok = np.isfinite(h) & (h > low)  # the heap, not the single grains spread on the floor around it
     if ok.sum() < 4:  # no heap: the soil flowed out into a layer a grain or two deep (spheres rolling freely do)
         return {"angle_deg": 0.0, "heap_height_m": float(np.nanmax(h)), "heap_radius_m": float(rc[np.isfinite(h)].max()), "fit_rings": 0,
-                "fit_rms_m": 0.0, "fit_range_of_radius": list(FIT_RANGE), "profile_r_m": rc.tolist(),
+                "fit_rms_m": 0.0, "fit_range_of_radius": list(FIT_RANGE), "heap_min_height_m": low, "profile_r_m": rc.tolist(),
                 "profile_top_m": [None if not np.isfinite(v) else float(v) for v in h], "fit_line": [0.0, float(np.nanmax(h))],
                 "no_heap": "fewer than 4 rings are higher than 1.5 particle diameters: the soil spread out flat (angle 0)"}  # fmt: skip
     edge, slope, icpt, sel, rms = fit_flank(rc, h, ok)
@@ -276,6 +282,7 @@ def repose_angle(pos: np.ndarray, radii: np.ndarray) -> dict:
         "fit_rings": int(sel.sum()),
         "fit_rms_m": rms,
         "fit_range_of_radius": list(FIT_RANGE),
+        "heap_min_height_m": low,
         "profile_r_m": rc.tolist(),
         "profile_top_m": [None if not np.isfinite(v) else float(v) for v in h],
         "fit_line": [float(slope), float(icpt)],
@@ -300,14 +307,19 @@ MEASURED_EDGE_FRACTION = 0.05  # a measured profile's heap ends where its surfac
 
 def compare_heap(reference, heap: dict) -> dict:
     """The run's heap against a measured profile (:class:`mulchwarp.reference.HeapProfile`): the measured angle from
-    a line fitted to its flank by the same rule as the run's (FIT_RANGE of the heap's radius, the heap ending where its
-    surface falls below 5 % of its height), the differences of the angles, heights and radii (run minus measured), and
-    the rms height difference over the radii both profiles cover."""
+    a line fitted to its flank by the run's rule (FIT_RANGE of the heap's radius, the heap standing where its surface is
+    higher than the run's ``heap_min_height_m``, HEAP_MIN_DIAMETERS of its grains), the differences of the angles,
+    heights and radii (run minus measured), and the rms height difference over the radii both profiles cover. A run
+    compared with its own profile differs by 0. (A heap without ``heap_min_height_m``, from before round 2 session
+    28: the measured heap ends where its surface falls below 5 % of its height.)"""
     r, h = reference.radius_m, reference.height_m
-    ok = h > MEASURED_EDGE_FRACTION * h.max()
+    low = heap.get("heap_min_height_m")
+    ok = h > (low if low is not None else MEASURED_EDGE_FRACTION * h.max())
     out = {"file": reference.path, "heap_height_m": float(h.max())}
     if ok.sum() < 3:
-        out["no_fit"] = f"fewer than 3 points of the measured profile stand above {100 * MEASURED_EDGE_FRACTION:g} % of its height"
+        out["no_fit"] = (f"fewer than 3 points of the measured profile stand higher than {low * 1e3:.3g} mm ({HEAP_MIN_DIAMETERS:g} of the "
+                         "run's grain diameters, below which the run counts its surface as loose grains, not heap)" if low is not None else
+                         f"fewer than 3 points of the measured profile stand above {100 * MEASURED_EDGE_FRACTION:g} % of its height")  # fmt: skip
         return out
     edge, slope, icpt, sel, rms = fit_flank(r, h, ok)
     angle = math.degrees(math.atan(-slope))
