@@ -68,7 +68,7 @@ import numpy as np
 
 from .errors import InputError, require_bool
 from .jsonio import write_json_atomic
-from .sweep import config_key, load_toml, make_client, run_trial, trial_finished
+from .sweep import compared_with, config_key, load_toml, make_client, run_trial, trial_finished
 
 #: The fit folder's copy of its spec, written when the fit starts: it marks a fit folder for `mulchwarp inspect`
 #: and `mulchwarp replot`, which rebuild the fit's candidates from it, history.csv and the trial folders.
@@ -185,18 +185,13 @@ def run_candidate_trial(spec: FitSpec, x, seed: int | None, trials_dir: str) -> 
     cfg = config_from_dict(get(spec.protocol).config_cls, config, source="fit candidate")
     folder = Path(trials_dir) / f"trial-{config_key(spec.protocol, cfg)}"
     summary = trial_finished(folder)
-    if summary is not None and spec.reference is not None and not _compared_with(summary, spec.reference):
+    if summary is not None and spec.reference is not None and not compared_with(summary, spec.reference):
         summary = None  # finished without this reference (another fit's trial): run again, compared with it
     status, reused = (summary["status"] if summary else None), summary is not None
     if summary is None:
         r = run_trial(spec.protocol, config, str(folder), write_usd=spec.write_usd, pictures=spec.write_pictures, reference=spec.reference)
         summary, status = r["summary"] or {}, r["status"]
     return {**_trial_record(spec, summary, status, seed, folder.name), "reused": reused}
-
-
-def _compared_with(summary: dict, reference: str) -> bool:
-    file = (summary.get("reference") or {}).get("file")
-    return file is not None and Path(file).resolve() == Path(reference).resolve()
 
 
 def _trial_record(spec: FitSpec, summary: dict, status, seed, folder: str) -> dict:
@@ -207,7 +202,7 @@ def _trial_record(spec: FitSpec, summary: dict, status, seed, folder: str) -> di
     values = {k: _number(summary.get(k)) for k in spec.targets}
     ref = {}
     if spec.reference is not None and status != "failed":
-        comparison = summary.get("reference") if _compared_with(summary, spec.reference) else None
+        comparison = summary.get("reference") if compared_with(summary, spec.reference) else None
         ref = {k: spec.reference_weight * v for k, v in get(spec.protocol).residuals_from_reference(comparison).items()}
     return {"seed": seed, "status": status, "values": values, "reference": ref, "folder": folder}
 

@@ -7,6 +7,7 @@ suffixes) and a parameter space::
     usd = false                 # write each trial's USD (default true)
     pictures = false            # draw each trial's pictures (default true; `mulchwarp replot TRIAL` draws them later)
     seeds = [0, 1, 2]           # every trial once per seed (the config key `seed`)
+    reference = "measured.csv"  # optional: every trial compared with it, as --reference (results.csv: reference_* columns)
     responses = ["elongation_at_separation", "peak_force_N"]   # plotted (default: the protocol's)
 
     [base]
@@ -70,7 +71,7 @@ DEFAULT_RESPONSES = {
 SEED_STATISTICS_KEYS = ("elongation_at_separation", "peak_force_N", "mean_tear_force_N", "tensile_strength_MPa")
 #: A trial's statuses that mean it ran to its end (its stop rule, or the protocol's end): it counts in the plots and statistics.
 FINISHED_STATUSES = ("separated", "max_elongation")
-SPEC_KEYS = {"protocol", "usd", "pictures", "seeds", "responses", "base", "grid", "sample", "name", "cases"}
+SPEC_KEYS = {"protocol", "usd", "pictures", "seeds", "responses", "base", "grid", "sample", "name", "cases", "reference"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,6 +99,7 @@ class SweepSpec:
     source: str = "sweep spec"
     cases: tuple = ()  # named variants: dicts of overrides with a "case" label
     write_pictures: bool = True  # each trial's pictures (curve.png, ...); False: none, `mulchwarp replot` draws them later
+    reference: str | None = None  # a measured file every trial is compared with (the protocol's --reference), absolute
 
 
 def load_toml(path, what: str) -> dict:
@@ -153,8 +155,14 @@ def load_sweep_spec(path) -> SweepSpec:
     labels = [str(c.get("case", "")) for c in cases]
     if any(not lab for lab in labels) or len(set(labels)) != len(labels):
         raise InputError(f"{path}: every [[cases]] block needs its own case = \"label\", got {labels}")
+    reference = data.get("reference")
+    if reference is not None:
+        ref_path = Path(str(reference))
+        ref_path = ref_path if ref_path.is_absolute() else Path(path).parent / ref_path  # beside the spec
+        get(protocol).load_reference(ref_path)  # the protocol's own reader, before anything runs
+        reference = str(ref_path.resolve())
     spec = SweepSpec(protocol, dict(data.get("base", {})), grid, sample, seeds, require_bool("usd", data.get("usd", True), path), responses,
-                     str(path), tuple(dict(c) for c in cases), require_bool("pictures", data.get("pictures", True), path))  # fmt: skip
+                     str(path), tuple(dict(c) for c in cases), require_bool("pictures", data.get("pictures", True), path), reference)  # fmt: skip
     expand_trials(spec)  # validates every trial's config
     return spec
 
@@ -281,7 +289,16 @@ def scalar_items(summary: dict) -> dict:
             out[k] = v
         elif isinstance(v, str) and len(v) < 80 and k not in ("message", "run_folder"):
             out[k] = v
+    comparison = summary.get("reference")  # a run compared with a measured file: its differences, as reference_<key>
+    if isinstance(comparison, dict):
+        out.update({f"reference_{k}": v for k, v in comparison.items() if isinstance(v, (int, float)) and not isinstance(v, bool)})
     return out
+
+
+def compared_with(summary: dict, reference: str) -> bool:
+    """Whether a finished run's summary holds its comparison with the file ``reference``."""
+    file = (summary.get("reference") or {}).get("file")
+    return file is not None and Path(file).resolve() == Path(reference).resolve()
 
 
 def write_results(path: Path, trials: list, results: dict) -> None:
@@ -344,8 +361,8 @@ def run_sweep(spec: SweepSpec, out_dir, scheduler: str | None = None, workers: i
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "sweep.json", {"protocol": spec.protocol, "base": spec.base, "grid": spec.grid, "sample": spec.sample,
                                            "seeds": list(spec.seeds), "cases": list(spec.cases), "responses": list(spec.responses),
-                                           "trials": [dataclasses.asdict(t) for t in trials]})  # fmt: skip
-    results = _finished_results(out, trials)
+                                           "reference": spec.reference, "trials": [dataclasses.asdict(t) for t in trials]})  # fmt: skip
+    results = _finished_results(out, trials, spec.reference)
     todo = [t for t in trials if t.key not in results]
     write_results(out / "results.csv", trials, results)
     print(f"sweep: {len(trials)} trials, {len(results)} already finished, {len(todo)} to run", file=sys.stderr, flush=True)
@@ -371,7 +388,7 @@ def _run_on(client, spec, out, trials, todo, results) -> None:
     print(f"sweep: Dask {client.scheduler.address if client.scheduler else ''}, {len(client.scheduler_info().get('workers', {}))} "
           f"workers" + (f", dashboard {link}" if link else ""), file=sys.stderr, flush=True)  # fmt: skip
     futures = {client.submit(run_trial, spec.protocol, t.config, str((out / t.folder).resolve()), spec.write_usd,
-                             spec.write_pictures, key=f"trial-{t.key}", pure=False): t for t in todo}  # fmt: skip
+                             spec.write_pictures, spec.reference, key=f"trial-{t.key}", pure=False): t for t in todo}  # fmt: skip
     t0, done = time.perf_counter(), 0
     try:
         for fut in as_completed(futures):
@@ -394,12 +411,13 @@ def _run_on(client, spec, out, trials, todo, results) -> None:
         raise
 
 
-def _finished_results(out: Path, trials: list) -> dict:
-    """{key: result} of the trials whose folder holds a finished summary (as :func:`_run_on` records a result)."""
+def _finished_results(out: Path, trials: list, reference: str | None = None) -> dict:
+    """{key: result} of the trials whose folder holds a finished summary (as :func:`_run_on` records a result); with a
+    ``reference``, only those compared with it (a trial finished without it runs again)."""
     results = {}
     for t in trials:
         s = trial_finished(out / t.folder)
-        if s is not None:
+        if s is not None and (reference is None or compared_with(s, reference)):
             results[t.key] = {"status": s["status"], "message": s.get("message", ""), "summary": s, "wall_s": s.get("wall_time_s")}
     return results
 
@@ -425,8 +443,8 @@ def replot_sweep(folder) -> tuple:
     cases = _sweep_cases(meta)
     responses = meta.get("responses") or DEFAULT_RESPONSES.get(protocol, [])  # sweep.json has them since round 2 session 26
     spec = SweepSpec(protocol, meta.get("base", {}), meta.get("grid", {}), meta.get("sample", {}), tuple(meta.get("seeds", [])),
-                     False, tuple(responses), source=str(folder / "sweep.json"), cases=tuple(cases))  # fmt: skip
-    results = _finished_results(folder, trials)
+                     False, tuple(responses), source=str(folder / "sweep.json"), cases=tuple(cases), reference=meta.get("reference"))  # fmt: skip
+    results = _finished_results(folder, trials, meta.get("reference"))
     if not (folder / "results.csv").exists():  # else it stays as the sweep wrote it (with each trial's whole wall time)
         write_results(folder / "results.csv", trials, results)
     plot_sweep(folder, spec, trials, results)
@@ -452,6 +470,8 @@ def describe_sweep(folder) -> list:
         space.append("cases " + ", ".join(str(c.get("case")) for c in cases))
     if space:
         lines.append("over: " + "; ".join(space))
+    if meta.get("reference"):
+        lines.append(f"compared with: {meta['reference']} (results.csv: the reference_* columns)")
     try:
         with open(folder / "results.csv", newline="") as fh:
             statuses = [r.get("status", "?") for r in csv.DictReader(fh)]

@@ -462,3 +462,35 @@ def test_fit_spec_seeds_are_checked(tmp_path):
         load_fit_spec(path)
     path.write_text(f'protocol = "tensile"\nseeds = [0, 1]\n{tail}')
     assert load_fit_spec(path).seeds == (0, 1)
+
+
+def test_a_sweep_compares_every_trial_with_its_reference(tmp_path, client):
+    """reference = "ref/curve.csv": each trial runs compared with it (its summary's comparison; results.csv's
+    reference_* columns). The trial made with the reference's own inputs matches it to the CSV's rounding, the other
+    does not; a finished trial compared with another file runs again."""
+    ref = tmp_path / "ref"
+    assert main(["tensile", "--width-mm", "4", "--length-mm", "12", "--speedup", "2000", "--frames", "40", "--bond-strength-mpa", "12",
+                 "--no-usd", "--no-pictures", "--quiet", "--out", str(ref)]) == 0  # fmt: skip
+    spec_path = tmp_path / "spec.toml"
+    spec_path.write_text(f'protocol = "tensile"\nusd = false\npictures = false\nreference = "ref/curve.csv"\n[base]\n{BASE}'
+                         '[grid]\nbond_strength_MPa = [8.0, 12.0]\n')  # fmt: skip
+    spec = load_sweep_spec(spec_path)
+    assert spec.reference == str((ref / "curve.csv").resolve())
+    run_sweep(spec, tmp_path / "sweep", client=client)
+    rows = {float(r["bond_strength_MPa"]): r for r in _rows(tmp_path / "sweep" / "results.csv")}
+    peak = json.loads((ref / "summary.json").read_text())["peak_force_N"]
+    assert float(rows[12.0]["reference_rms_force_error_N"]) < 1e-6 * peak
+    assert float(rows[8.0]["reference_rms_force_error_N"]) > 0.05 * peak
+    assert float(rows[12.0]["reference_peak_force_N"]) == pytest.approx(peak, rel=1e-6)
+    from mulchwarp.cli import _describe
+
+    assert f"compared with: {spec.reference}" in _describe(tmp_path / "sweep")
+    (tmp_path / "other.csv").write_text((ref / "curve.csv").read_text())
+    spec_path.write_text(spec_path.read_text().replace('"ref/curve.csv"', '"other.csv"'))
+    run_sweep(load_sweep_spec(spec_path), tmp_path / "sweep", client=client)
+    for r in _rows(tmp_path / "sweep" / "results.csv"):  # both ran again, compared with the other file
+        summary = json.loads((tmp_path / "sweep" / r["folder"] / "summary.json").read_text())
+        assert summary["reference"]["file"] == str((tmp_path / "other.csv").resolve())
+    spec_path.write_text(spec_path.read_text().replace('"other.csv"', '"missing.csv"'))
+    with pytest.raises(InputError, match="missing.csv"):
+        load_sweep_spec(spec_path)
