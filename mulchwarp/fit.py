@@ -306,7 +306,6 @@ def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int |
     fitted = dict(zip(spec.names, best["x"]))
     write_fitted_toml(out / "fitted.toml", spec, fitted)
     best_folders = [trials / t["folder"] for t in best["trials"]]
-    summary = trial_finished(best_folders[0]) or {}
     for folder in best_folders:  # drawn without pictures: the best candidate's trials get theirs
         if (trial_finished(folder) or {}).get("pictures"):
             from .protocols import replot
