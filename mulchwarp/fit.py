@@ -68,7 +68,7 @@ import numpy as np
 
 from .errors import InputError, require_bool
 from .jsonio import write_json_atomic
-from .sweep import compared_with, config_key, load_toml, make_client, run_trial, trial_finished
+from .sweep import compared_with, config_key, fit_target, linear_fit, load_toml, make_client, run_trial, trial_finished
 
 #: The fit folder's copy of its spec, written when the fit starts: it marks a fit folder for `mulchwarp inspect`
 #: and `mulchwarp replot`, which rebuild the fit's candidates from it, history.csv and the trial folders.
@@ -235,6 +235,47 @@ def combine_trials(spec: FitSpec, x, trials: list) -> dict:
             "folder": trials[0]["folder"]}  # fmt: skip
 
 
+def parameter_lines(spec: FitSpec, history: list) -> dict:
+    """For a fit of one parameter: per target, a line through the runs (every seed's run a point) of the candidates
+    nearest the best (the nearer half, at least three distinct values), and where it crosses the target, with its
+    standard error by the delta method (:func:`mulchwarp.sweep.fit_target`): the fitted value's uncertainty from the
+    fit's own runs, which the optimiser's best candidate does not say. {} for more parameters, or too few candidates."""
+    if len(spec.names) != 1 or not history:
+        return {}
+    best = min(history, key=lambda r: r["cost"])
+    near = sorted(history, key=lambda r: abs(r["x"][0] - best["x"][0]))
+    xs_seen = []
+    for r in near:  # the nearer half of the candidates, and more until three distinct values
+        if r["x"][0] not in xs_seen:
+            xs_seen.append(r["x"][0])
+        if len(xs_seen) >= 3 and len(xs_seen) >= (len({c["x"][0] for c in history}) + 1) // 2:
+            break
+    chosen = [r for r in history if r["x"][0] in xs_seen]
+    out = {}
+    for k, target in spec.targets.items():
+        pts = [(r["x"][0], t["values"][k]) for r in chosen for t in r["trials"] if t["values"][k] is not None and r["status"] != "failed"]
+        try:
+            line = linear_fit(*zip(*pts)) if pts else None
+        except ValueError:
+            line = None
+        if line is None or line["b"] == 0.0:
+            continue
+        at, se = fit_target(line, target)
+        out[k] = {**line, "parameter": spec.names[0], "target": target, "crossing": at, "crossing_se": se,
+                  "candidates": len(chosen), "range": [min(xs_seen), max(xs_seen)]}  # fmt: skip
+    return out
+
+
+def line_text(k: str, line: dict) -> str:
+    """One line of the fit's report for :func:`parameter_lines`' line of target ``k``."""
+    sign = "-" if line["b"] < 0 else "+"
+    lo, hi = line["range"]
+    return (f"  a line through the {line['n']} runs of the {line['candidates']} candidates nearest the best ({line['parameter']} "
+            f"{lo:.4g} to {hi:.4g}): {k} = {line['a']:.4g} {sign} {abs(line['b']):.4g} {line['parameter']} (residual sd "
+            f"{line['resid_sd']:.3g}); {k} = {line['target']:g} at {line['parameter']} = {line['crossing']:.4g} +- "
+            f"{line['crossing_se']:.2g}")  # fmt: skip
+
+
 def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int | None = None, client=None) -> dict:
     """Differential evolution over the bounds from the start point, candidates evaluated in parallel on Dask."""
     from scipy.optimize import differential_evolution
@@ -343,6 +384,7 @@ def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int |
         notes.append(f"every candidate's {len(spec.seeds)} seeds gave the same target values: the seed changes nothing in this "
                      f"{spec.protocol} config (leave seeds out, and the fit runs {len(spec.seeds)} x faster)")  # fmt: skip
     report["notes"] = notes
+    report["lines"] = parameter_lines(spec, history)
     write_json_atomic(out / "fit.json", report)
     plot_fit(out / "fit.png", spec, best_folders, best, history)
     over = f" over seeds {list(spec.seeds)}" if spec.seeds else ""
@@ -353,6 +395,7 @@ def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int |
         got = "none" if v["fitted"] is None else format(v["fitted"], ".6g")
         spread = f" (mean of {v['runs']} runs, sd {v['sd']:.3g}, standard error {v['sem']:.3g})" if v.get("sd") is not None else ""
         lines.append(f"  {k}: target {v['target']:.6g}, fitted {got}{spread}")
+    lines += [line_text(k, line) for k, line in report["lines"].items()]
     lines += [f"note: {n}" for n in notes]
     report["text"] = "\n".join(lines)
     return report
@@ -460,6 +503,11 @@ def plot_fit(path: Path, spec: FitSpec, best_folders: list, best: dict, history:
         ax.errorbar(xs, ys, yerr=err if spec.seeds else None, fmt="o", ms=4, capsize=3, alpha=0.7,
                     label="candidates" + (" (mean +- sd over the seeds)" if spec.seeds else ""))  # fmt: skip
         ax.axhline(spec.targets[k], color="k", ls="--", lw=1, label=f"target {spec.targets[k]:g}")
+        line = parameter_lines(spec, history).get(k)
+        if line is not None:
+            lx = np.array(line["range"])
+            ax.plot(lx, line["a"] + line["b"] * lx, "g-", lw=1.2,
+                    label=f"line near the best: {name} = {line['crossing']:.3g} +- {line['crossing_se']:.2g}")  # fmt: skip
         ax.plot([best["x"][0]], [best["targets"][k]["mean"]], "r*", ms=12, label=f"fitted {name} = {best['x'][0]:.4g}")
         ax.set_xlabel(name)
         ax.set_ylabel(k)
@@ -544,6 +592,7 @@ def describe_fit(folder) -> list:
             spread = f" (mean of {st['runs']} runs, sd {st['sd']:.3g}, standard error {st['sem']:.3g})" if st["sd"] is not None else ""
             lines.append(f"  {k}: target {target:g}, fitted {got}{spread}")
         lines.append("  its trials: " + " ".join(t["folder"] for t in best["trials"]))
+        lines += [line_text(k, line) for k, line in parameter_lines(spec, history).items()]
     lines += [f"note: {n}" for n in (report or {}).get("notes", [])]
     made = [n for n in ("fitted.toml", "fit.json", "history.csv", "fit.png") if (folder / n).exists()]
     lines.append("files: " + ", ".join(made) + "; each trials/trial-<hash>/ is a run folder (inspect it)")

@@ -583,6 +583,30 @@ def is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+def linear_fit(xs: list, ys: list) -> dict:
+    """Least squares y = a + b x over the trials themselves (every seed a point): the coefficients, their standard errors
+    and covariance (from the residual variance, n - 2 degrees of freedom), the residual sd and n."""
+    x, y = np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)
+    n = x.size
+    if n < 3 or np.ptp(x) == 0.0:
+        raise ValueError(f"a line needs 3 or more trials at 2 or more values of x (got {n} at {np.unique(x).size})")
+    design = np.stack([np.ones(n), x], axis=1)
+    (a, b), *_ = np.linalg.lstsq(design, y, rcond=None)
+    resid = y - (a + b * x)
+    var = float(resid @ resid) / (n - 2)
+    cov = var * np.linalg.inv(design.T @ design)
+    return {"a": float(a), "b": float(b), "se_a": float(np.sqrt(cov[0, 0])), "se_b": float(np.sqrt(cov[1, 1])),
+            "cov_ab": float(cov[0, 1]), "resid_sd": float(np.sqrt(var)), "n": int(n)}  # fmt: skip
+
+
+def fit_target(fit: dict, value: float) -> tuple:
+    """The x where the fitted line takes ``value``, x* = (value - a) / b, and its standard error by the delta method
+    (from the coefficients' covariance: how well the mean line is known, not one pour's scatter)."""
+    x = (value - fit["a"]) / fit["b"]
+    var = (fit["se_a"] ** 2 + x * x * fit["se_b"] ** 2 + 2.0 * x * fit["cov_ab"]) / fit["b"] ** 2
+    return x, math.sqrt(max(var, 0.0))
+
+
 def seed_mean(values) -> tuple:
     """(mean, sample standard deviation, the numeric values) of one response over a group's seeds; NaN where none is a
     number, sd 0 for one value."""

@@ -494,3 +494,34 @@ def test_a_sweep_compares_every_trial_with_its_reference(tmp_path, client):
     spec_path.write_text(spec_path.read_text().replace('"other.csv"', '"missing.csv"'))
     with pytest.raises(InputError, match="missing.csv"):
         load_sweep_spec(spec_path)
+
+
+def test_a_one_parameter_fit_reads_its_value_off_a_line_through_the_runs_near_the_best():
+    """parameter_lines: the runs (every seed a point) of the nearer half of the candidates, a line through them, and
+    where it crosses the target. Checked against numpy's polyfit of the same points; the far candidates (on another
+    slope) are left out."""
+    from mulchwarp.fit import FitSpec, combine_trials, parameter_lines
+
+    spec = FitSpec("repose", {}, ("soil_rolling_friction",), ((0.0, 0.3),), (0.15,), {"angle_deg": 22.0}, {"angle_deg": 1.0}, None, 1.0,
+                   {"maxiter": 1, "popsize": 5, "seed": 0, "tol": 1e-3}, seeds=(0, 1))  # fmt: skip
+    rng = np.random.default_rng(3)
+    xs = [0.02, 0.05, 0.07, 0.09, 0.12, 0.25, 0.28, 0.3]
+    history = []
+    for x in xs:
+        angle = (19.0 + 43.0 * x) if x < 0.2 else (60.0 - 100.0 * x)  # far away the response bends
+        runs = [{"seed": s, "status": "separated", "values": {"angle_deg": angle + rng.normal(0.0, 1.0)}, "reference": {},
+                 "folder": f"trial-{x}-{s}"} for s in (0, 1)]  # fmt: skip
+        history.append(combine_trials(spec, [x], runs))
+    lines = parameter_lines(spec, history)
+    line = lines["angle_deg"]
+    best = min(history, key=lambda r: r["cost"])["x"][0]
+    near = sorted(xs, key=lambda v: abs(v - best))[:4]  # the nearer half of 8
+    assert sorted(near) == [0.02, 0.05, 0.07, 0.09] or sorted(near) == [0.05, 0.07, 0.09, 0.12]
+    assert line["range"] == [min(near), max(near)] and line["n"] == 8 and line["candidates"] == 4
+    pts = [(r["x"][0], t["values"]["angle_deg"]) for r in history if r["x"][0] in near for t in r["trials"]]
+    b, a = np.polyfit(*zip(*pts), 1)
+    assert line["crossing"] == pytest.approx((22.0 - a) / b, rel=1e-9) and line["crossing_se"] > 0
+    assert abs(line["crossing"] - 3.0 / 43.0) < 0.03  # the true crossing of the near branch, within the noise
+    import dataclasses
+
+    assert parameter_lines(dataclasses.replace(spec, names=("a", "b"), bounds=((0, 1), (0, 1)), start=(0.5, 0.5)), history) == {}

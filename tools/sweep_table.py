@@ -29,6 +29,9 @@ import csv
 import sys
 from pathlib import Path
 
+from mulchwarp.sweep import fit_target, linear_fit  # noqa: F401 - the line through a sweep's trials, shared with the fit
+
+
 def read_results(path: Path) -> list:
     """The finished trials' rows of a results.csv (the sweep's own FINISHED_STATUSES)."""
     from mulchwarp.sweep import FINISHED_STATUSES
@@ -133,34 +136,6 @@ def target_lines(rows: list, x: str, series: str | None, y: str, value: float) -
             spread = f" (one standard error of the means reaches past the swept {x}, {xs[0]:g}-{xs[-1]:g}, from {(above or below)[0]:.3g})"
         lines.append(f"{name}{y} {value:g} at {x} " + ", ".join(f"{a:.3g}" for a in at) + spread)
     return lines
-
-
-def linear_fit(xs: list, ys: list) -> dict:
-    """Least squares y = a + b x over the trials themselves (every seed a point): the coefficients, their standard errors
-    and covariance (from the residual variance, n - 2 degrees of freedom), the residual sd and n."""
-    import numpy as np
-
-    x, y = np.asarray(xs, dtype=float), np.asarray(ys, dtype=float)
-    n = x.size
-    if n < 3 or np.ptp(x) == 0.0:
-        raise ValueError(f"a line needs 3 or more trials at 2 or more values of x (got {n} at {np.unique(x).size})")
-    design = np.stack([np.ones(n), x], axis=1)
-    (a, b), *_ = np.linalg.lstsq(design, y, rcond=None)
-    resid = y - (a + b * x)
-    var = float(resid @ resid) / (n - 2)
-    cov = var * np.linalg.inv(design.T @ design)
-    return {"a": float(a), "b": float(b), "se_a": float(np.sqrt(cov[0, 0])), "se_b": float(np.sqrt(cov[1, 1])),
-            "cov_ab": float(cov[0, 1]), "resid_sd": float(np.sqrt(var)), "n": int(n)}  # fmt: skip
-
-
-def fit_target(fit: dict, value: float) -> tuple:
-    """The x where the fitted line takes ``value``, x* = (value - a) / b, and its standard error by the delta method
-    (from the coefficients' covariance: how well the mean line is known, not one pour's scatter)."""
-    import math
-
-    x = (value - fit["a"]) / fit["b"]
-    var = (fit["se_a"] ** 2 + x * x * fit["se_b"] ** 2 + 2.0 * x * fit["cov_ab"]) / fit["b"] ** 2
-    return x, math.sqrt(max(var, 0.0))
 
 
 def fit_lines(rows: list, x: str, series: str | None, y: str, targets: list) -> tuple:
