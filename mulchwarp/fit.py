@@ -373,6 +373,7 @@ def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int |
         "seeds": list(spec.seeds),
         "evaluations": len(history),
         "trials_run": len(history) * max(1, len(spec.seeds)),
+        "trials_reused": sum(t["reused"] for r in history for t in r["trials"]),  # finished before this call (a rerun's)
         "generations": int(res.nit),
         "optimizer": {"method": "scipy.optimize.differential_evolution", **opt, "message": str(res.message)},
         "wall_s": time.perf_counter() - t0,
@@ -388,7 +389,7 @@ def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int |
     write_json_atomic(out / "fit.json", report)
     plot_fit(out / "fit.png", spec, best_folders, best, history)
     over = f" over seeds {list(spec.seeds)}" if spec.seeds else ""
-    lines = [f"fit of {spec.protocol}{over}: {len(history)} evaluations ({report['trials_run']} runs) in {report['wall_s']:.0f} s, "
+    lines = [f"fit of {spec.protocol}{over}: {len(history)} evaluations ({_runs_text(report)}) in {report['wall_s']:.0f} s, "
              f"cost {best['cost']:.4g}"]  # fmt: skip
     lines += [f"  {k} = {v:.6g} (start {s:.6g})" for (k, v), s in zip(fitted.items(), spec.start)]
     for k, v in targets.items():
@@ -399,6 +400,11 @@ def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int |
     lines += [f"note: {n}" for n in notes]
     report["text"] = "\n".join(lines)
     return report
+
+
+def _runs_text(report: dict) -> str:
+    reused = report.get("trials_reused") or 0
+    return f"{report['trials_run']} runs" + (f", {reused} of them finished before this call and reused" if reused else "")
 
 
 def _write_history(path: Path, spec: FitSpec, history: list) -> None:
@@ -581,7 +587,7 @@ def describe_fit(folder) -> list:
         lines.append(f"unfinished (or still running): {len(history)} candidates evaluated ({runs} runs); `mulchwarp fit {spec.source} --out {folder}` goes on "
                      "from where it stopped (finished runs are reused)" if history else "unfinished: no candidate evaluated yet")  # fmt: skip
     else:
-        lines.append(f"finished: {report['evaluations']} candidates ({report.get('trials_run', runs)} runs), {report['generations']} "
+        lines.append(f"finished: {report['evaluations']} candidates ({_runs_text({'trials_run': runs, **report})}), {report['generations']} "
                      f"generation{'s' * (report['generations'] != 1)} in {report['wall_s']:.0f} s")  # fmt: skip
     if history:
         best = min(history, key=lambda r: r["cost"])

@@ -441,6 +441,9 @@ def test_a_fit_over_seeds_judges_each_candidate_by_the_mean_of_its_seeds_runs(tm
     assert f"fitted {np.mean(peaks):.6g} (mean of 2 runs, sd {np.std(peaks, ddof=1):.3g}" in text, text
     (tmp_path / "fit" / "fit.png").unlink()
     assert main(["replot", str(tmp_path / "fit")]) == 0 and (tmp_path / "fit" / "fit.png").exists()
+    assert report["trials_reused"] == 0  # a rerun of the same fit reuses every run, and says so
+    again = run_fit(load_fit_spec(spec_path), tmp_path / "fit", client=client)
+    assert again["trials_reused"] == 20 and again["parameters"] == report["parameters"] and "20 of them finished before" in again["text"]
     # without a strength scatter the seed changes nothing: the fit says so
     spec_path.write_text(body.replace("weibull_modulus = 4\n", "").replace("maxiter = 1", "maxiter = 0"))
     report = run_fit(load_fit_spec(spec_path), tmp_path / "fit-plain", client=client)
