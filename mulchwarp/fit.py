@@ -397,9 +397,20 @@ def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int |
         spread = f" (mean of {v['runs']} runs, sd {v['sd']:.3g}, standard error {v['sem']:.3g})" if v.get("sd") is not None else ""
         lines.append(f"  {k}: target {v['target']:.6g}, fitted {got}{spread}")
     lines += [line_text(k, line) for k, line in report["lines"].items()]
+    lines += _reference_lines(spec, best)
     lines += [f"note: {n}" for n in notes]
     report["text"] = "\n".join(lines)
     return report
+
+
+def _reference_lines(spec: FitSpec, best: dict) -> list:
+    """The best candidate's residuals against the reference (the mean over its runs), for the report and inspect."""
+    if spec.reference is None:
+        return []
+    res = {k: v for k, v in best["residuals"].items() if k not in spec.targets}
+    over = f" (mean over its {len(best['trials'])} runs)" if len(best["trials"]) > 1 else ""
+    return [f"  against {Path(spec.reference).name}{over}: " + ", ".join(f"{k} {v:.4g}" for k, v in res.items())
+            + "; each trial's summary.json has its comparison, its pictures the overlay"]  # fmt: skip
 
 
 def _runs_text(report: dict) -> str:
@@ -599,6 +610,7 @@ def describe_fit(folder) -> list:
             lines.append(f"  {k}: target {target:g}, fitted {got}{spread}")
         lines.append("  its trials: " + " ".join(t["folder"] for t in best["trials"]))
         lines += [line_text(k, line) for k, line in parameter_lines(spec, history).items()]
+        lines += _reference_lines(spec, best)
     lines += [f"note: {n}" for n in (report or {}).get("notes", [])]
     made = [n for n in ("fitted.toml", "fit.json", "history.csv", "fit.png") if (folder / n).exists()]
     lines.append("files: " + ", ".join(made) + "; each trials/trial-<hash>/ is a run folder (inspect it)")

@@ -233,6 +233,8 @@ def test_fit_recovers_the_parameters_of_a_curve_from_30_percent_away(tmp_path, c
     assert float(first["youngs_modulus_MPa"]) == 5.5 and report["cost"] < 1e-2 * float(first["cost"])
     fitted = (tmp_path / "fit" / "fitted.toml").read_text()
     assert "youngs_modulus_MPa" in fitted
+    best = report["residuals"]  # the report says the best's residuals against the reference
+    assert f"against curve.csv: reference_break {best['reference_break']:.4g}, reference_curve {best['reference_curve']:.4g}" in report["text"]
     out = tmp_path / "rerun"
     assert main(["tensile", "--config", str(tmp_path / "fit" / "fitted.toml"), "--no-usd", "--quiet", "--out", str(out)]) == 0
     history = _rows(tmp_path / "fit" / "history.csv")
