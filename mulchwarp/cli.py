@@ -51,7 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("fit", help="fit config parameters to a measured curve and/or scalar targets, over seeds if asked (on Dask)")
     p.add_argument("spec", help="fit spec (TOML): protocol, [base], [parameters] bounds, [targets], reference, seeds")
     p.add_argument("--out", metavar="DIR", help="fit folder (default: runs/fit-<spec name>)")
-    p.add_argument("--reference", metavar="CSV", help="measured curve (overrides the spec's reference)")
+    p.add_argument("--reference", metavar="CSV", help="measured reference, what the protocol's --reference takes: a force curve, a "
+                                                      "pickup's draft, a heap profile (overrides the spec's reference)")
     _dask_arguments(p)
     p = sub.add_parser("cache", help="list or prune the prepared soil scenes kept for reruns (MULCHWARP_CACHE_DIR)")
     p.add_argument("--unused-days", type=float, metavar="N", help="remove the prepared scenes not used for N days (N > 0)")

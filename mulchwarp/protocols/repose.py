@@ -273,7 +273,8 @@ def repose_angle(pos: np.ndarray, radii: np.ndarray) -> dict:
         return {"angle_deg": 0.0, "heap_height_m": float(np.nanmax(h)), "heap_radius_m": float(rc[np.isfinite(h)].max()), "fit_rings": 0,
                 "fit_rms_m": 0.0, "fit_range_of_radius": list(FIT_RANGE), "heap_min_height_m": low, "profile_r_m": rc.tolist(),
                 "profile_top_m": [None if not np.isfinite(v) else float(v) for v in h], "fit_line": [0.0, float(np.nanmax(h))],
-                "no_heap": "fewer than 4 rings are higher than 1.5 particle diameters: the soil spread out flat (angle 0)"}  # fmt: skip
+                "no_heap": f"fewer than 4 rings are higher than {HEAP_MIN_DIAMETERS:g} particle diameters: the soil spread out flat "
+                           "(angle 0)"}  # fmt: skip
     edge, slope, icpt, sel, rms = fit_flank(rc, h, ok)
     return {
         "angle_deg": float(math.degrees(math.atan(-slope))),
