@@ -68,7 +68,7 @@ import numpy as np
 
 from .errors import InputError, require_bool
 from .jsonio import write_json_atomic
-from .sweep import compared_with, config_key, fit_target, linear_fit, load_toml, make_client, run_trial, trial_finished
+from .sweep import checked_reference, compared_with, config_key, fit_target, linear_fit, load_toml, make_client, run_trial, trial_finished
 
 #: The fit folder's copy of its spec, written when the fit starts: it marks a fit folder for `mulchwarp inspect`
 #: and `mulchwarp replot`, which rebuild the fit's candidates from it, history.csv and the trial folders.
@@ -136,12 +136,8 @@ def load_fit_spec(path, reference=None) -> FitSpec:
     if bad:
         raise InputError(f"{path}: weights for keys that are not targets: {sorted(bad)}")
     ref = reference or data.get("reference")
-    if ref is not None:
-        ref_path = Path(ref)
-        if not ref_path.is_absolute() and reference is None:
-            ref_path = Path(path).parent / ref_path
-        get(protocol).load_reference(ref_path)  # validated now, by the protocol's own reader, before anything runs
-        ref = str(ref_path.resolve())
+    if ref is not None:  # a spec's file beside the spec; --reference's as given
+        ref = checked_reference(get(protocol), ref, Path(path).parent if reference is None else None)
     if not targets and ref is None:
         raise InputError(f"{path}: nothing to fit to: give [targets] and/or reference = 'measured.csv'")
     seeds = data.get("seeds", [])
@@ -211,9 +207,9 @@ def combine_trials(spec: FitSpec, x, trials: list) -> dict:
     """One candidate's evaluation from its trials (one per seed): each target's residual is that of the mean of its
     runs' values, each reference residual the mean of its runs'; weights applied. A candidate any of whose trials
     failed costs 10 per target, as a failed run does."""
-    means = {k: [v for v in (t["values"][k] for t in trials) if v is not None] for k in spec.targets}
+    values = {k: [v for v in (t["values"][k] for t in trials) if v is not None] for k in spec.targets}
     stats = {}
-    for k, vals in means.items():
+    for k, vals in values.items():
         n = len(vals)
         sd = float(np.std(vals, ddof=1)) if n > 1 else None
         stats[k] = {"mean": float(np.mean(vals)) if n else None, "sd": sd, "sem": sd / math.sqrt(n) if sd is not None else None,
@@ -317,7 +313,7 @@ def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int |
             eta = f"ETA {elapsed / ran * (len(jobs) - done):.0f} s" if ran else "ETA after the first run"
             got = ", ".join(f"{k} {'none' if v is None else format(v, '.4g')}" for k, v in {**r["values"], **r["reference"]}.items())
             print(f"[fit generation {generation[0]}: {done}/{len(jobs)}] {r['folder']} "
-                  + ", ".join(f"{k}={v:.4g}" for k, v in zip(spec.names, x)) + (f" seed {seed}" if seed is not None else "")
+                  + _params_text(spec, x) + (f" seed {seed}" if seed is not None else "")
                   + f": {r['status']}" + (f", {got}" if got else "") + (" (reused)" if r["reused"] else "")
                   + f"; {elapsed:.0f} s, {eta}", file=sys.stderr, flush=True)  # fmt: skip
         generation[0] += 1
@@ -326,7 +322,7 @@ def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int |
         best = min(history, key=lambda r: r["cost"])
         means = ", ".join(f"{k} {'none' if v['mean'] is None else format(v['mean'], '.4g')}" for k, v in best["targets"].items())
         print(f"fit: {len(history)} evaluations, best cost {best['cost']:.4g} at "
-              + ", ".join(f"{k}={v:.4g}" for k, v in zip(spec.names, best["x"])) + (f" ({means})" if means else "")
+              + _params_text(spec, best["x"]) + (f" ({means})" if means else "")
               + f", {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)  # fmt: skip
         _write_history(out / "history.csv", spec, history)
         return [r["cost"] for r in records]
@@ -387,20 +383,28 @@ def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int |
     report["notes"] = notes
     report["lines"] = parameter_lines(spec, history)
     write_json_atomic(out / "fit.json", report)
-    plot_fit(out / "fit.png", spec, best_folders, best, history)
+    plot_fit(out / "fit.png", spec, best_folders, best, history, report["lines"])
     over = f" over seeds {list(spec.seeds)}" if spec.seeds else ""
     lines = [f"fit of {spec.protocol}{over}: {len(history)} evaluations ({_runs_text(report)}) in {report['wall_s']:.0f} s, "
              f"cost {best['cost']:.4g}"]  # fmt: skip
     lines += [f"  {k} = {v:.6g} (start {s:.6g})" for (k, v), s in zip(fitted.items(), spec.start)]
-    for k, v in targets.items():
-        got = "none" if v["fitted"] is None else format(v["fitted"], ".6g")
-        spread = f" (mean of {v['runs']} runs, sd {v['sd']:.3g}, standard error {v['sem']:.3g})" if v.get("sd") is not None else ""
-        lines.append(f"  {k}: target {v['target']:.6g}, fitted {got}{spread}")
+    lines += [_target_text(k, target, best["targets"][k]) for k, target in spec.targets.items()]
     lines += [line_text(k, line) for k, line in report["lines"].items()]
     lines += _reference_lines(spec, best)
     lines += [f"note: {n}" for n in notes]
     report["text"] = "\n".join(lines)
     return report
+
+
+def _target_text(k: str, target: float, stats: dict) -> str:
+    """One line of the report and inspect: a target, the best candidate's value (with seeds its mean and spread)."""
+    got = "none" if stats["mean"] is None else format(stats["mean"], ".6g")
+    spread = f" (mean of {stats['runs']} runs, sd {stats['sd']:.3g}, standard error {stats['sem']:.3g})" if stats["sd"] is not None else ""
+    return f"  {k}: target {target:.6g}, fitted {got}{spread}"
+
+
+def _params_text(spec: FitSpec, x) -> str:
+    return ", ".join(f"{k}={v:.4g}" for k, v in zip(spec.names, x))
 
 
 def _reference_lines(spec: FitSpec, best: dict) -> list:
@@ -462,7 +466,7 @@ def write_fitted_toml(path: Path, spec: FitSpec, fitted: dict) -> None:
     os.replace(tmp, path)
 
 
-def plot_fit(path: Path, spec: FitSpec, best_folders: list, best: dict, history: list) -> None:
+def plot_fit(path: Path, spec: FitSpec, best_folders: list, best: dict, history: list, lines: dict) -> None:
     """fit.png: the fitted run's force curve over the measured one (protocols whose --reference is a force curve), each
     target against its fitted value (with seeds: the mean, the sd as a bar and each seed's run as a dot), and the
     fit's path: with one parameter each candidate's first target against it, else the cost of every evaluation."""
@@ -520,7 +524,7 @@ def plot_fit(path: Path, spec: FitSpec, best_folders: list, best: dict, history:
         ax.errorbar(xs, ys, yerr=err if spec.seeds else None, fmt="o", ms=4, capsize=3, alpha=0.7,
                     label="candidates" + (" (mean +- sd over the seeds)" if spec.seeds else ""))  # fmt: skip
         ax.axhline(spec.targets[k], color="k", ls="--", lw=1, label=f"target {spec.targets[k]:g}")
-        line = parameter_lines(spec, history).get(k)
+        line = lines.get(k)  # parameter_lines
         if line is not None:
             lx = np.array(line["range"])
             ax.plot(lx, line["a"] + line["b"] * lx, "g-", lw=1.2,
@@ -603,11 +607,7 @@ def describe_fit(folder) -> list:
     if history:
         best = min(history, key=lambda r: r["cost"])
         lines.append(f"best (cost {best['cost']:.4g}): " + ", ".join(f"{k} = {v:.6g}" for k, v in zip(spec.names, best["x"])))
-        for k, target in spec.targets.items():
-            st = best["targets"][k]
-            got = "none" if st["mean"] is None else f"{st['mean']:.6g}"
-            spread = f" (mean of {st['runs']} runs, sd {st['sd']:.3g}, standard error {st['sem']:.3g})" if st["sd"] is not None else ""
-            lines.append(f"  {k}: target {target:g}, fitted {got}{spread}")
+        lines += [_target_text(k, target, best["targets"][k]) for k, target in spec.targets.items()]
         lines.append("  its trials: " + " ".join(t["folder"] for t in best["trials"]))
         lines += [line_text(k, line) for k, line in parameter_lines(spec, history).items()]
         lines += _reference_lines(spec, best)
@@ -624,5 +624,5 @@ def replot_fit(folder) -> Path:
     if not history:
         raise InputError(f"{folder}: no candidate evaluated yet (history.csv has none): nothing to draw")
     best = min(history, key=lambda r: r["cost"])
-    plot_fit(folder / "fit.png", spec, [folder / "trials" / t["folder"] for t in best["trials"]], best, history)
+    plot_fit(folder / "fit.png", spec, [folder / "trials" / t["folder"] for t in best["trials"]], best, history, parameter_lines(spec, history))
     return folder / "fit.png"

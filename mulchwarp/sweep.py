@@ -157,10 +157,7 @@ def load_sweep_spec(path) -> SweepSpec:
         raise InputError(f"{path}: every [[cases]] block needs its own case = \"label\", got {labels}")
     reference = data.get("reference")
     if reference is not None:
-        ref_path = Path(str(reference))
-        ref_path = ref_path if ref_path.is_absolute() else Path(path).parent / ref_path  # beside the spec
-        get(protocol).load_reference(ref_path)  # the protocol's own reader, before anything runs
-        reference = str(ref_path.resolve())
+        reference = checked_reference(get(protocol), reference, Path(path).parent)
     spec = SweepSpec(protocol, dict(data.get("base", {})), grid, sample, seeds, require_bool("usd", data.get("usd", True), path), responses,
                      str(path), tuple(dict(c) for c in cases), require_bool("pictures", data.get("pictures", True), path), reference)  # fmt: skip
     expand_trials(spec)  # validates every trial's config
@@ -293,6 +290,16 @@ def scalar_items(summary: dict) -> dict:
     if isinstance(comparison, dict):
         out.update({f"reference_{k}": v for k, v in comparison.items() if isinstance(v, (int, float)) and not isinstance(v, bool)})
     return out
+
+
+def checked_reference(protocol, reference, beside: Path | None = None) -> str:
+    """The absolute path of a spec's ``reference`` (relative to ``beside``, the spec's folder, where given), read once
+    by the protocol's own reader so that a bad file is refused before anything runs."""
+    path = Path(str(reference))
+    if beside is not None and not path.is_absolute():
+        path = beside / path
+    protocol.load_reference(path)
+    return str(path.resolve())
 
 
 def compared_with(summary: dict, reference: str) -> bool:
