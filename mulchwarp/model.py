@@ -35,8 +35,23 @@ log = logging.getLogger(__name__)
 LANCZOS_TOL = 1e-4
 LANCZOS_MARGIN = 1e-4
 LANCZOS_TIGHT_MAX_NODES = 20_000  # up to this many free nodes: tol 1e-9 from a constant start (fast there; the round-2 path)
+# the eigenvalue is rounded up to this many significant bits before it sets the step: the solvers' last bits follow
+# the CPU kernels OpenBLAS picks (up to ~30 ulps apart), and a coarse value gives every CPU the same step (docs/physics.md)
+STEP_EIGENVALUE_BITS = 20
 
 AXES = "xyz"
+
+
+def round_up_bits(x: float, bits: int) -> float:
+    """x > 0 rounded up to ``bits`` significant binary digits (exact: a power-of-two scale, a ceil and its inverse).
+
+    The stable step's eigenvalue comes from LAPACK / ARPACK on OpenBLAS, whose kernels (chosen by the CPU) differ in the
+    last bits (up to ~30 ulps seen, 7e-15 relative); rounded up to 20 bits (at most 1e-6 up, a step at most 5e-7 shorter)
+    it is the same number on every CPU unless the exact value lies within those ulps of a 20-bit boundary (about 1 in 10^8).
+    """
+    m, e = math.frexp(x)  # x = m 2^e, 0.5 <= m < 1
+    scale = float(1 << bits)
+    return math.ldexp(math.ceil(m * scale) / scale, e)
 
 
 def _axes_mask(axes: str) -> int:
@@ -262,8 +277,8 @@ class Model:
         k n n^T + (F/d)(I - n n^T) is at most k I (F/d < k at any stretch, for every law), so K is
         at most L (x) I_3, L the bonds' weighted graph Laplacian (fully locked nodes removed;
         partly locked nodes kept free, which can only raise it). omega_max^2 is bounded by the
-        largest eigenvalue of M^-1/2 L M^-1/2, computed by Lanczos (scipy ``eigsh``) and raised
-        by 1e-6 for its tolerance; the Gershgorin bound of the same matrix (1.3-1.4 x more
+        largest eigenvalue of M^-1/2 L M^-1/2, computed by Lanczos (scipy ``eigsh``), raised
+        by 1e-6 for its tolerance and rounded up to 20 bits (the same step on every CPU: :func:`round_up_bits`); the Gershgorin bound of the same matrix (1.3-1.4 x more
         conservative, :meth:`stable_time_step_gershgorin`) is the fallback if Lanczos does not
         converge. Bonds that break or yield only lower K, so the limit holds for the whole run.
         The bond law may raise k (a Maxwell arm adds its stiffness) and shorten the step (an
@@ -345,7 +360,7 @@ class Model:
                 lam *= 1.0 + margin
         if lam is None or not np.isfinite(lam) or lam <= 0.0:
             return self.stable_time_step_gershgorin()
-        return 2.0 / math.sqrt(lam * (1.0 + 1e-6)) * self.bond_law.stable_dt_factor()
+        return 2.0 / math.sqrt(round_up_bits(lam * (1.0 + 1e-6), STEP_EIGENVALUE_BITS)) * self.bond_law.stable_dt_factor()
 
     def stable_time_step_gershgorin(self) -> float:
         """The Gershgorin bound of the limit above [s] (row sums of M^-1/2 L M^-1/2; what round 1 used)."""

@@ -269,3 +269,44 @@ def test_stable_limit_of_a_big_film_is_safe_and_within_2e4_of_the_exact_one(make
     exact = 2.0 / np.sqrt(np.linalg.eigvalsh(a.toarray()).max())
     limit = model.stable_time_step()
     assert limit <= exact and limit == pytest.approx(exact, rel=2e-4)
+
+
+def test_round_up_bits_is_the_next_number_of_that_many_bits():
+    """round_up_bits against exact rationals: the least number >= x with at most that many significant bits."""
+    from fractions import Fraction
+
+    from mulchwarp.model import round_up_bits
+
+    rng = np.random.default_rng(7)
+    xs = np.concatenate([rng.uniform(0.5, 1.0, 300) * 2.0 ** rng.integers(-60, 60, 300), [1.0, 0.75, 2.0**40 + 1.0]])
+    for x in map(float, xs):
+        for bits in (1, 5, 20):
+            got = Fraction(round_up_bits(x, bits))
+            e = math.frexp(x)[1]  # x in [2^(e-1), 2^e)
+            quantum = Fraction(2) ** (e - bits)
+            assert got >= x and got - Fraction(x) < quantum and (got / quantum).denominator == 1
+
+
+_STEPS = ("from mulchwarp.protocols import puncture, tensile; "
+          "print(*(m.build().model.stable_time_step().hex() for m in (tensile, puncture)))")  # fmt: skip
+
+
+def test_the_stable_step_is_the_same_under_every_openblas_kernel():
+    """The step's eigenvalue (LAPACK / ARPACK on OpenBLAS) differs in its last bits with the CPU kernels OpenBLAS picks;
+    rounded up to 20 bits it does not: the tensile strip's and the puncture film's steps are the same bits under two kernel
+    sets any x86-64 CPU of the last decade runs, forced by OPENBLAS_CORETYPE (their raw steps differ: docs/physics.md)."""
+    import os
+    import subprocess
+    import sys
+
+    from mulchwarp.resume import blas_cores
+
+    if None in blas_cores().values() or os.uname().machine != "x86_64":
+        pytest.skip("not the OpenBLAS of the NumPy and SciPy wheels on x86-64")
+    got = {}
+    for core in ("Nehalem", "Sandybridge"):
+        out = subprocess.run([sys.executable, "-c", _STEPS], capture_output=True, text=True, timeout=300,
+                             env={**os.environ, "OPENBLAS_CORETYPE": core})  # fmt: skip
+        assert out.returncode == 0, out.stderr
+        got[core] = out.stdout.split()[-2:]
+    assert got["Nehalem"] == got["Sandybridge"]
