@@ -725,7 +725,7 @@ def common_summary(result: ProtocolResult, model: Model, peak_force_N: float, re
         "device": str(model.device),
         "machine": f"{platform.machine()} {platform.processor() or ''} ({os.cpu_count()} cores)".strip(),
         "cpu": cpu_description(),  # Warp compiles its CPU kernels for this CPU: a run's bits follow it (docs/pickup.md)
-        "blas": blas_cores(),  # the film's stable step follows them in its last bit (docs/soil.md, "OpenBLAS's kernels")
+        "blas": blas_cores(),  # host-side linear algebra follows them in its last bits (docs/soil.md, "OpenBLAS's kernels")
         "versions": package_versions(),
         "quasi_static": qs,
         "inputs": resolved,

@@ -76,9 +76,10 @@ def cpu_description() -> str:
 def blas_cores() -> dict:
     """The CPU kernels NumPy's and SciPy's OpenBLAS chose ({"numpy": "Haswell", "scipy": "Haswell"}; None where it is not
     an OpenBLAS of the wheels, whose library this cannot ask). OpenBLAS picks them by the CPU (``OPENBLAS_CORETYPE``
-    overrides), and the film's stable step (ARPACK on OpenBLAS) follows them in its last bit: on the same AMD EPYC the
-    default tear takes 149,130 steps with the Haswell kernels and 149,161 with the SkylakeX ones (docs/soil.md,
-    "OpenBLAS's kernels")."""
+    overrides), and host-side linear algebra follows them in its last bits: the film's stable step did until round 2
+    session 33 rounded its eigenvalue to 20 bits (on one AMD EPYC the default tear took 149,130 steps with the Haswell
+    kernels and 149,161 with the SkylakeX ones: docs/soil.md, "OpenBLAS's kernels"); the tensile test's static solve
+    (SuperLU on OpenBLAS), which its summary reports, still does."""
     import ctypes
     import glob
     import importlib

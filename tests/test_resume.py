@@ -230,9 +230,9 @@ _BLAS = "from mulchwarp.resume import blas_cores as b, code_fingerprint as f; pr
 
 
 def test_the_fingerprint_holds_the_kernels_openblas_chose():
-    """OpenBLAS picks its kernels by the CPU, and the film's stable step (ARPACK on it) follows them in its last bit
-    (docs/soil.md, "OpenBLAS's kernels"): a run begun under one set does not resume under another, nor does a scene prepared
-    under one load under another. Two sets any x86-64 CPU of the last decade runs, forced by OPENBLAS_CORETYPE."""
+    """OpenBLAS picks its kernels by the CPU, and host-side linear algebra follows them in its last bits (the static solve a
+    tensile summary reports; the film's step until it was rounded: docs/soil.md, "OpenBLAS's kernels"): a run begun under
+    one set does not resume under another, nor does a scene prepared under one load under another. Two sets any x86-64 CPU of the last decade runs, forced by OPENBLAS_CORETYPE."""
     from mulchwarp.resume import blas_cores
 
     if None in blas_cores().values() or os.uname().machine != "x86_64":
