@@ -221,8 +221,11 @@ def test_a_sphere_cannot_pass_into_a_facet(radius_m):
         centre = state.body_pivot.numpy()[0]
         d = _facet_distances(state.node_pos.numpy(), model.film.facet_nodes, centre)
         assert d.min() >= radius_m - 1e-9
-    assert centre[2] < centre0[2] - 1.5e-3  # the ball went well below where the film started: the film was carried along
-    assert state.node_pos.numpy()[:, 2].max() < -0.5e-3
+    assert centre[2] < centre0[2] - 1.5e-3  # the ball went well below where the film started
+    # the film was carried along: its centre of mass went down by more than half the ball's 2 mm (a free 4-node film
+    # pushed off-centre tips, and its last node's height follows the step chaotically: -0.39 to -0.63 mm)
+    mass = model.node_mass_np
+    assert float(mass @ state.node_pos.numpy()[:, 2] / mass.sum()) < -1.0e-3
 
 
 def _ridge(length_m: float, x_m: float, y_m: float, height_m: float):
