@@ -341,8 +341,9 @@ class Model:
             from scipy.sparse.linalg import ArpackNoConvergence, eigsh
 
             if a.shape[0] <= LANCZOS_TIGHT_MAX_NODES:
-                # the round-2 path, kept bit for bit so every protocol's step stays what its documented runs used
-                # (the tear's crack path and the needle's perforation hinge on the step: docs/tear.md, docs/puncture.md).
+                # the round-2 path, kept so every protocol's step stays what its documented runs used (since round 2
+                # session 33 rounded to 20 bits below; the tear's crack path and the needle's perforation hinge on
+                # the step: docs/tear.md, docs/puncture.md).
                 # Its constant start vector has little part in the top modes of a symmetric lattice: on the 15k-node
                 # tear specimen it converges 1.2e-5 below lambda_max, which the protocols' dt_safety (0.79-0.9) covers.
                 v0, tol, maxiter, margin = np.ones(a.shape[0]), 1e-9, 20 * a.shape[0], 0.0
