@@ -278,7 +278,8 @@ class Model:
         at most L (x) I_3, L the bonds' weighted graph Laplacian (fully locked nodes removed;
         partly locked nodes kept free, which can only raise it). omega_max^2 is bounded by the
         largest eigenvalue of M^-1/2 L M^-1/2, computed by Lanczos (scipy ``eigsh``), raised
-        by 1e-6 for its tolerance and rounded up to 20 bits (the same step on every CPU: :func:`round_up_bits`); the Gershgorin bound of the same matrix (1.3-1.4 x more
+        by 1e-6 for its tolerance and rounded up to 20 bits (the same step on every CPU:
+        :func:`round_up_bits`); the Gershgorin bound of the same matrix (1.3-1.4 x more
         conservative, :meth:`stable_time_step_gershgorin`) is the fallback if Lanczos does not
         converge. Bonds that break or yield only lower K, so the limit holds for the whole run.
         The bond law may raise k (a Maxwell arm adds its stiffness) and shorten the step (an
