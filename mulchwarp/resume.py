@@ -79,7 +79,7 @@ def blas_cores() -> dict:
     overrides), and host-side linear algebra follows them in its last bits: the film's stable step did until round 2
     session 33 rounded its eigenvalue to 20 bits (on one AMD EPYC the default tear took 149,130 steps with the Haswell
     kernels and 149,161 with the SkylakeX ones: docs/soil.md, "OpenBLAS's kernels"); the tensile test's static solve
-    (SuperLU on OpenBLAS), which its summary reports, still does."""
+    (SciPy's spsolve and L-BFGS-B, on OpenBLAS), which its summary reports, still does."""
     import ctypes
     import glob
     import importlib
