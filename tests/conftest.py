@@ -44,6 +44,33 @@ def without_numpy_avx512():
 
 
 @pytest.fixture
+def under_openblas_kernels():
+    """``run(code)``: {kernel set: the stdout words of the Python snippet ``code``}, each run in a new process with
+    OpenBLAS forced to that set of CPU kernels (OPENBLAS_CORETYPE: Nehalem and Sandybridge, which any x86-64 CPU of the
+    last decade runs; docs/soil.md, "OpenBLAS's kernels"). Skips where NumPy and SciPy are not the wheels' OpenBLAS on
+    x86-64."""
+    import os
+    import subprocess
+    import sys
+
+    from mulchwarp.resume import blas_cores
+
+    if None in blas_cores().values() or os.uname().machine != "x86_64":
+        pytest.skip("not the OpenBLAS of the NumPy and SciPy wheels on x86-64")
+
+    def run(code: str) -> dict:
+        got = {}
+        for core in ("Nehalem", "Sandybridge"):
+            out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                                 env={**os.environ, "OPENBLAS_CORETYPE": core})  # fmt: skip
+            assert out.returncode == 0, out.stderr
+            got[core] = out.stdout.split()
+        return got
+
+    return run
+
+
+@pytest.fixture
 def make_strip():
     """Factory fixture: ``make_strip(**kwargs)`` builds a clamped strip model (see strip_model)."""
     return strip_model

@@ -291,22 +291,9 @@ _STEPS = ("from mulchwarp.protocols import puncture, tensile; "
           "print(*(m.build().model.stable_time_step().hex() for m in (tensile, puncture)))")  # fmt: skip
 
 
-def test_the_stable_step_is_the_same_under_every_openblas_kernel():
+def test_the_stable_step_is_the_same_under_every_openblas_kernel(under_openblas_kernels):
     """The step's eigenvalue (LAPACK / ARPACK on OpenBLAS) differs in its last bits with the CPU kernels OpenBLAS picks;
     rounded up to 20 bits it does not: the tensile strip's and the puncture film's steps are the same bits under two kernel
     sets any x86-64 CPU of the last decade runs, forced by OPENBLAS_CORETYPE (their raw steps differ: docs/physics.md)."""
-    import os
-    import subprocess
-    import sys
-
-    from mulchwarp.resume import blas_cores
-
-    if None in blas_cores().values() or os.uname().machine != "x86_64":
-        pytest.skip("not the OpenBLAS of the NumPy and SciPy wheels on x86-64")
-    got = {}
-    for core in ("Nehalem", "Sandybridge"):
-        out = subprocess.run([sys.executable, "-c", _STEPS], capture_output=True, text=True, timeout=300,
-                             env={**os.environ, "OPENBLAS_CORETYPE": core})  # fmt: skip
-        assert out.returncode == 0, out.stderr
-        got[core] = out.stdout.split()[-2:]
+    got = {core: words[-2:] for core, words in under_openblas_kernels(_STEPS).items()}
     assert got["Nehalem"] == got["Sandybridge"]

@@ -229,20 +229,14 @@ def test_a_sweep_trial_whose_checkpoint_cannot_go_on_runs_again_from_its_start(t
 _BLAS = "from mulchwarp.resume import blas_cores as b, code_fingerprint as f; print(b()['numpy'], b()['scipy'], f())"
 
 
-def test_the_fingerprint_holds_the_kernels_openblas_chose():
+def test_the_fingerprint_holds_the_kernels_openblas_chose(under_openblas_kernels):
     """OpenBLAS picks its kernels by the CPU, and host-side linear algebra follows them in its last bits (the static solve a
     tensile summary reports; the film's step until it was rounded: docs/soil.md, "OpenBLAS's kernels"): a run begun under
-    one set does not resume under another, nor does a scene prepared under one load under another. Two sets any x86-64 CPU of the last decade runs, forced by OPENBLAS_CORETYPE."""
-    from mulchwarp.resume import blas_cores
-
-    if None in blas_cores().values() or os.uname().machine != "x86_64":
-        pytest.skip("not the OpenBLAS of the NumPy and SciPy wheels on x86-64")
+    one set does not resume under another, nor does a scene prepared under one load under another. Two sets any x86-64
+    CPU of the last decade runs, forced by OPENBLAS_CORETYPE."""
     got = {}
-    for core in ("Nehalem", "Sandybridge"):
-        out = subprocess.run([sys.executable, "-c", _BLAS], capture_output=True, text=True, timeout=300,
-                             env={**os.environ, "OPENBLAS_CORETYPE": core})  # fmt: skip
-        assert out.returncode == 0, out.stderr
-        numpy_core, scipy_core, fingerprint = out.stdout.split()[-3:]
+    for core, words in under_openblas_kernels(_BLAS).items():
+        numpy_core, scipy_core, fingerprint = words[-3:]
         assert numpy_core == scipy_core == core
         got[core] = fingerprint
     assert got["Nehalem"] != got["Sandybridge"]
