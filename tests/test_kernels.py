@@ -234,3 +234,103 @@ def test_cuda_run_matches_cpu(make_strip):
         out[device] = (state.node_pos.numpy(), solver.measure(state).clamp_force_N["moving"])
     np.testing.assert_allclose(out["cuda:0"][0], out["cpu"][0], rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(out["cuda:0"][1], out["cpu"][1], rtol=1e-6)
+
+
+@wp.kernel
+def _hertz_mindlin_batch(
+    overlap: wp.array(dtype=wp.float64),
+    n: wp.array(dtype=wp.vec3d),
+    v_rel: wp.array(dtype=wp.vec3d),
+    w_rel: wp.array(dtype=wp.vec3d),
+    hist_t: wp.array(dtype=wp.vec3d),
+    hist_r: wp.array(dtype=wp.vec3d),
+    pair: kernels.soil.ContactPair,
+    r_eff: wp.float64,
+    m_eff: wp.float64,
+    dt: wp.float64,
+    out_f: wp.array(dtype=wp.vec3d),
+    out_tr: wp.array(dtype=wp.vec3d),
+    out_ht: wp.array(dtype=wp.vec3d),
+    out_hr: wp.array(dtype=wp.vec3d),
+    out_fe: wp.array(dtype=wp.float64),
+):
+    i = wp.tid()
+    f, tr, ht, hr, fe = kernels.soil.hertz_mindlin(overlap[i], n[i], v_rel[i], w_rel[i], r_eff, m_eff, pair, hist_t[i], hist_r[i], dt)
+    out_f[i] = f
+    out_tr[i] = tr
+    out_ht[i] = ht
+    out_hr[i] = hr
+    out_fe[i] = fe
+
+
+def _numpy_hertz_mindlin(d, n, v, w, ht0, hr0, e_star, g_star, gamma, mu, mu_r, k_c, R, m, dt):
+    """The law of kernels/soil.py's docstring, written out in NumPy for a batch of contacts."""
+
+    def dot(a, b):
+        return np.sum(a * b, axis=1, keepdims=True)
+
+    def turned(h):  # into the plane normal to n, keeping its length
+        t = h - n * dot(h, n)
+        lt, lh = np.linalg.norm(t, axis=1, keepdims=True), np.linalg.norm(h, axis=1, keepdims=True)
+        return np.where(lt > 0, t * lh / np.where(lt > 0, lt, 1.0), 0.0)
+
+    d = d[:, None]
+    sq = np.sqrt(R * d)
+    s_n, s_t = 2.0 * e_star * sq, 8.0 * g_star * sq
+    fn_el = 4.0 / 3.0 * e_star * sq * d
+    vn = dot(v, n)
+    fn = np.maximum(fn_el - gamma * np.sqrt(s_n * m) * vn, 0.0)
+    vt = v - n * vn
+    ht = turned(ht0) + vt * dt
+    f_spring = -s_t * ht
+    ft = f_spring - gamma * np.sqrt(s_t * m) * vt
+    limit = mu * fn
+    ls, lf = np.linalg.norm(f_spring, axis=1, keepdims=True), np.linalg.norm(ft, axis=1, keepdims=True)
+    sliding = ls > limit
+    ht = np.where(sliding, ht * limit / np.where(ls > 0, ls, 1.0), ht)
+    ft = np.where(sliding, -s_t * ht, np.where(lf > limit, ft * limit / np.where(lf > 0, lf, 1.0), ft))
+    wr = w - n * dot(w, n)
+    hr = turned(hr0) - wr * s_t * R * R * dt
+    m_lim = mu_r * R * fn_el
+    lr = np.linalg.norm(hr, axis=1, keepdims=True)
+    hr = np.where(lr > m_lim, hr * m_lim / np.where(lr > 0, lr, 1.0), hr)
+    force = n * (fn - k_c * np.pi * R * d) + ft
+    cases = {"sliding": sliding[:, 0], "damping capped": (~sliding & (lf > limit))[:, 0], "rolling capped": (lr > m_lim)[:, 0],
+             "no normal force": (fn == 0)[:, 0]}  # fmt: skip
+    return force, hr, ht, hr, fn_el[:, 0], cases
+
+
+def test_hertz_mindlin_matches_numpy_in_every_regime():
+    """The contact law against NumPy on random contacts that stick, slide, hit the damping's Coulomb cap, roll at the
+    rolling cap, separate fast (no normal force), and start with no history or one along the normal."""
+    rng = np.random.default_rng(11)
+    count = 4000
+    e_star, g_star, gamma, mu, mu_r, k_c = 5.5e6, 2.1e6, 0.9, 0.5, 0.1, 2.0e3
+    R, m, dt = 7.5e-4, 1.9e-5, 2e-5
+    n = rng.normal(size=(count, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    d = 10.0 ** rng.uniform(-7.0, -4.0, count)
+    v = rng.normal(size=(count, 3)) * 10.0 ** rng.uniform(-5.0, 0.0, (count, 1))
+    w = rng.normal(size=(count, 3)) * 10.0 ** rng.uniform(-3.0, 2.0, (count, 1))
+    ht0 = rng.normal(size=(count, 3)) * 10.0 ** rng.uniform(-9.0, -4.0, (count, 1))
+    hr0 = rng.normal(size=(count, 3)) * 10.0 ** rng.uniform(-12.0, -6.0, (count, 1))
+    ht0[::7] = 0.0  # a fresh contact
+    hr0[::5] = 0.0
+    ht0[3::11] = n[3::11] * 1e-6  # a history along the normal turns into nothing
+    pair = kernels.soil.ContactPair()
+    pair.e_star, pair.g_star, pair.damping, pair.friction, pair.rolling, pair.cohesion = e_star, g_star, gamma, mu, mu_r, k_c
+
+    def arr(a, dtype=wp.vec3d):
+        return wp.array(a, dtype=dtype, device="cpu")
+
+    outs = [wp.zeros(count, dtype=wp.vec3d, device="cpu") for _ in range(4)] + [wp.zeros(count, dtype=wp.float64, device="cpu")]
+    wp.launch(_hertz_mindlin_batch, dim=count, inputs=[arr(d, wp.float64), arr(n), arr(v), arr(w), arr(ht0), arr(hr0), pair, R, m, dt],
+              outputs=outs, device="cpu")  # fmt: skip
+    *expect, cases = _numpy_hertz_mindlin(d, n, v, w, ht0, hr0, e_star, g_star, gamma, mu, mu_r, k_c, R, m, dt)
+    for name, hit in cases.items():  # every regime is sampled, and not only that one
+        assert 50 < hit.sum() < count - 50, name
+    for name, got, want in zip(["force", "rolling torque", "tangential history", "rolling history", "elastic normal force"], outs, expect):
+        got = got.numpy()
+        scale = np.max(np.abs(want), axis=-1) if want.ndim == 2 else np.abs(want)  # each contact's own size
+        err = np.max(np.abs(got - want), axis=-1) if want.ndim == 2 else np.abs(got - want)
+        assert np.all(err <= 1e-12 * scale + 1e-300), (name, np.max(err / np.maximum(scale, 1e-300)))
