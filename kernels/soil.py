@@ -55,6 +55,16 @@ class ContactPair:
     friction: wp.float64  # Coulomb mu [-]
     rolling: wp.float64  # rolling resistance mu_r [-]
     cohesion: wp.float64  # linear cohesion energy density k_c [J/m^3]
+    shear_damping_scale: wp.float64  # sqrt(S_t / S_n) = 2 sqrt(G* / E*): the tangential viscous term's share [-]
+
+
+def contact_pair(e_star_Pa: float, g_star_Pa: float, damping: float, friction: float, rolling: float, cohesion_J_m3: float) -> ContactPair:
+    """A :class:`ContactPair` of these parameters, with its derived ``shear_damping_scale``."""
+    s = ContactPair()
+    s.e_star, s.g_star, s.damping = float(e_star_Pa), float(g_star_Pa), float(damping)
+    s.friction, s.rolling, s.cohesion = float(friction), float(rolling), float(cohesion_J_m3)
+    s.shear_damping_scale = 2.0 * (float(g_star_Pa) / float(e_star_Pa)) ** 0.5 if e_star_Pa > 0 else 0.0
+    return s
 
 
 @wp.struct
@@ -81,13 +91,19 @@ class Bodies:
 
 @wp.func
 def tangent_part(h: wp.vec3d, n: wp.vec3d) -> wp.vec3d:
-    """h turned into the plane normal to n, keeping its length (the history of a contact whose normal turned)."""
+    """h turned into the plane normal to n, keeping its length (the history of a contact whose normal turned).
+
+    One square root, of the ratio of the squared lengths; a zero history (a fresh contact, no rolling resistance)
+    returns at once."""
+    zero = wp.float64(0.0)
+    hh = wp.dot(h, h)
+    if hh == zero:
+        return wp.vec3d(zero, zero, zero)
     t = h - n * wp.dot(h, n)
-    lt = wp.length(t)
-    lh = wp.length(h)
-    if lt > wp.float64(0.0):
-        return t * (lh / lt)
-    return wp.vec3d(wp.float64(0.0), wp.float64(0.0), wp.float64(0.0))
+    tt = wp.dot(t, t)
+    if tt > zero:
+        return t * wp.sqrt(hh / tt)
+    return wp.vec3d(zero, zero, zero)
 
 
 @wp.func
@@ -116,36 +132,33 @@ def hertz_mindlin(
     s_t = wp.float64(8.0) * pair.g_star * sq
     fn_el = FOUR_THIRDS * pair.e_star * sq * overlap
     vn = wp.dot(v_rel, n)
-    fn = wp.max(fn_el - pair.damping * wp.sqrt(s_n * m_eff) * vn, zero)
+    damp_n = pair.damping * wp.sqrt(s_n * m_eff)  # gamma sqrt(S_n m*); the tangential one is sqrt(S_t / S_n) of it
+    fn = wp.max(fn_el - damp_n * vn, zero)
     f_coh = pair.cohesion * wp.float64(3.141592653589793) * r_eff * overlap
-    # tangential: Mindlin spring on the accumulated slip, viscous term, Coulomb cap
+    # tangential: Mindlin spring on the accumulated slip, viscous term, Coulomb cap (lengths compared squared: a
+    # square root only where a force is capped)
     vt = v_rel - n * vn
     ht = tangent_part(hist_t, n) + vt * dt
     f_spring = ht * (-s_t)
-    ft = f_spring - vt * (pair.damping * wp.sqrt(s_t * m_eff))
+    ft = f_spring - vt * (damp_n * pair.shear_damping_scale)
     limit = pair.friction * fn
-    ls = wp.length(f_spring)
-    if ls > limit:
+    limit_sq = limit * limit
+    ls_sq = wp.dot(f_spring, f_spring)
+    if ls_sq > limit_sq:
         # sliding: the spring is held at the Coulomb limit, no viscous term
-        scale = zero
-        if ls > zero:
-            scale = limit / ls
-        ht = ht * scale
+        ht = ht * (limit / wp.sqrt(ls_sq))
         ft = ht * (-s_t)
     else:
-        lf = wp.length(ft)
-        if lf > limit and lf > zero:
-            ft = ft * (limit / lf)
+        lf_sq = wp.dot(ft, ft)
+        if lf_sq > limit_sq:
+            ft = ft * (limit / wp.sqrt(lf_sq))
     # rolling: elastic-plastic torque spring k_r = S_t R*^2, capped at mu_r R* F_n
     wr = w_rel - n * wp.dot(w_rel, n)
     hr = tangent_part(hist_r, n) - wr * (s_t * r_eff * r_eff * dt)
     m_lim = pair.rolling * r_eff * fn_el
-    lr = wp.length(hr)
-    if lr > m_lim:
-        scale_r = zero
-        if lr > zero:
-            scale_r = m_lim / lr
-        hr = hr * scale_r
+    lr_sq = wp.dot(hr, hr)
+    if lr_sq > m_lim * m_lim:
+        hr = hr * (m_lim / wp.sqrt(lr_sq))
     return n * (fn - f_coh) + ft, hr, ht, hr, fn_el
 
 
@@ -305,17 +318,19 @@ def soil_pair_forces(
             if j < 0:
                 break
             dx = xi - pos[j]
-            d = wp.length(dx)
             rj = radius[j]
-            overlap = ri + rj - d
-            if overlap > zero and d > zero:
-                n = dx / d
+            reach = ri + rj
+            dd = wp.dot(dx, dx)
+            if dd < reach * reach and dd > zero:  # touching (a listed neighbour in the skin costs no square root)
+                d = wp.sqrt(dd)
+                overlap = reach - d
+                n = dx * (wp.float64(1.0) / d)
                 ai = ri - wp.float64(0.5) * overlap
                 aj = rj - wp.float64(0.5) * overlap
                 wj = omega[j]
                 v_rel = vi - vel[j] - wp.cross(wi, n) * ai - wp.cross(wj, n) * aj
                 mj = mass[j]
-                fc, tr, ht, hr, fe = hertz_mindlin(overlap, n, v_rel, wi - wj, ri * rj / (ri + rj), mi * mj / (mi + mj), soil_soil,
+                fc, tr, ht, hr, fe = hertz_mindlin(overlap, n, v_rel, wi - wj, ri * rj / reach, mi * mj / (mi + mj), soil_soil,
                                                    hist_t_in[s], hist_r_in[s], dt)  # fmt: skip
                 f += fc
                 t += wp.cross(n * (-ai), fc) + tr

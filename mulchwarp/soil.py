@@ -293,14 +293,8 @@ def effective_moduli(soil: SoilMaterial, other) -> tuple:
 
 def _pair_struct(soil: SoilMaterial, other, pair: ContactPair) -> kernels.soil.ContactPair:
     e_star, g_star = effective_moduli(soil, other)
-    s = kernels.soil.ContactPair()
-    s.e_star = e_star * pair.stiffness_scale
-    s.g_star = g_star * pair.stiffness_scale
-    s.damping = damping_from_restitution(pair.restitution)
-    s.friction = pair.friction
-    s.rolling = pair.rolling_friction
-    s.cohesion = pair.cohesion_J_m3
-    return s
+    return kernels.soil.contact_pair(e_star * pair.stiffness_scale, g_star * pair.stiffness_scale, damping_from_restitution(pair.restitution),
+                                     pair.friction, pair.rolling_friction, pair.cohesion_J_m3)  # fmt: skip
 
 
 class SoilModel:

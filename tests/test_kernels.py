@@ -317,8 +317,7 @@ def test_hertz_mindlin_matches_numpy_in_every_regime():
     ht0[::7] = 0.0  # a fresh contact
     hr0[::5] = 0.0
     ht0[3::11] = n[3::11] * 1e-6  # a history along the normal turns into nothing
-    pair = kernels.soil.ContactPair()
-    pair.e_star, pair.g_star, pair.damping, pair.friction, pair.rolling, pair.cohesion = e_star, g_star, gamma, mu, mu_r, k_c
+    pair = kernels.soil.contact_pair(e_star, g_star, gamma, mu, mu_r, k_c)
 
     def arr(a, dtype=wp.vec3d):
         return wp.array(a, dtype=dtype, device="cpu")
