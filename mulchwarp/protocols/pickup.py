@@ -690,7 +690,7 @@ def write_pictures(setup, result, summary: dict, out: Path, reference=None) -> N
     cfg = setup.config
     tool = {"spring": "spring tine", "rotary": "rotary picker"}.get(cfg.tine, Path(cfg.tine).name)
     fig.suptitle(f"pickup: {cfg.tine_diameter_m * 1e3:g} mm {tool} at {cfg.working_depth_m * 1e3:g} mm, {cfg.speed_m_s * 3.6:g} km/h: "
-                 f"{100 * summary['lifted_fraction']:.0f}% lifted, {summary['fragments']} pieces", fontsize=9)  # fmt: skip
+                 f"{100 * summary['lifted_fraction']:.0f}% lifted, {_counted(summary['fragments'], 'piece')}", fontsize=9)  # fmt: skip
     save_figure(fig, out / "curve.png")
     plt.close(fig)
     if result.frames:
@@ -703,13 +703,18 @@ def write_pictures(setup, result, summary: dict, out: Path, reference=None) -> N
                         model=setup.model, soil=False)  # fmt: skip
 
 
+def _counted(n: int, noun: str) -> str:
+    """'1 piece', '3 pieces', '0 broken bonds'."""
+    return f"{n} {noun}" + ("" if n == 1 else "s")
+
+
 def format_summary(summary: dict) -> str:
     return "\n".join([
         f"status: {summary['status']} ({summary['message']})",
         f"film lifted {100 * summary['lifted_fraction']:.1f}% (above the surface + {summary['lift_height_m'] * 1e3:g} mm), "
         f"left on/in the soil {100 * summary['left_in_soil_fraction']:.1f}%"
         + (f" ({100 * summary['torn_off_left_fraction']:.1f}% torn off)" if summary.get("torn_off_left_fraction") is not None else "")
-        + f"; {summary['fragments']} pieces, {summary['broken_bonds']} broken bonds",
+        + f"; {_counted(summary['fragments'], 'piece')}, {_counted(summary['broken_bonds'], 'broken bond')}",
         (f"on the tool at the end {100 * summary['on_tool_fraction']:.1f}%" if summary.get("on_tool_fraction") is not None else "on the tool: ?")
         + (f"; lifted but not on the tool (thrown, maybe still in the air) {100 * summary['lifted_not_on_tool_fraction']:.1f}%"
            if summary.get("lifted_not_on_tool_fraction") is not None else ""),
