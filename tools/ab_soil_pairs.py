@@ -24,11 +24,10 @@ import time
 import numpy as np
 import warp as wp
 
-import mulchwarp as mw
 from mulchwarp import kernels
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench import soil_bed_for  # noqa: E402
+from bench import soil_bed_setup  # noqa: E402
 
 
 def load_other_kernels(folder: str):
@@ -51,16 +50,7 @@ def scene_state(scene: str, count: int, steps_before: int):
         setup = pickup.build(pickup.PickupConfig(threads=1, frames=40), log=lambda *a: None)
         model, solver, state, dt, control = setup.model, setup.solver, setup.spec.initial_state, setup.spec.dt_s, setup.control
     else:
-        from mulchwarp.soilbed import box_walls
-
-        bed = soil_bed_for(count, "cpu")
-        b = mw.ModelBuilder(None)
-        b.add_soil(bed.soil())
-        box_walls(b, bed.spec.length_m, bed.spec.width_m)
-        model = b.finalize("cpu")
-        solver = mw.Solver(model, gravity_m_s2=(0.0, 0.0, -9.81), threads=1)
-        state, control = model.state(), model.control()
-        dt = 0.9 * model.stable_time_step()
+        _, model, solver, state, control, dt = soil_bed_setup(count, "cpu")
     solver.advance(state, control, dt, max(1, int(steps_before)))
     return model, state, dt
 

@@ -197,7 +197,9 @@ def soil_bed_for(count: int, device: str):
     return bed
 
 
-def bench_soil(count: int, device: str, seconds: float, threads: int = 1) -> dict:
+def soil_bed_setup(count: int, device: str, threads: int = 1) -> tuple:
+    """(bed, model, solver, state, control, dt) of the settled bed of about ``count`` particles in its box of walls,
+    under gravity, at 0.9 of its stable step (nothing stepped yet)."""
     from mulchwarp.soilbed import box_walls
 
     bed = soil_bed_for(count, "cpu")
@@ -206,8 +208,11 @@ def bench_soil(count: int, device: str, seconds: float, threads: int = 1) -> dic
     box_walls(b, bed.spec.length_m, bed.spec.width_m)
     model = b.finalize(device)
     solver = mw.Solver(model, gravity_m_s2=(0.0, 0.0, -9.81), threads=threads if wp.get_device(device).is_cpu else 1)
-    state, control = model.state(), model.control()
-    dt = 0.9 * model.stable_time_step()
+    return bed, model, solver, model.state(), model.control(), 0.9 * model.stable_time_step()
+
+
+def bench_soil(count: int, device: str, seconds: float, threads: int = 1) -> dict:
+    bed, model, solver, state, control, dt = soil_bed_setup(count, device, threads)
     solver.advance(state, control, dt, 200)  # compile, capture, let the fresh contact springs load
     wp.synchronize_device(device)
     steps, t0 = 0, time.perf_counter()
