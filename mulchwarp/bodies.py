@@ -137,11 +137,13 @@ def mesh_shape(mesh) -> Shape:
             mesh = trimesh.load(str(path), force="mesh")
         except Exception as exc:  # noqa: BLE001
             raise InputError(f"body mesh file {path}: trimesh could not read it ({type(exc).__name__}: {exc})") from None
-        desc = path.name
+        desc, where = path.name, f"body mesh file {path}"
     else:
-        desc = "mesh"
+        desc, where = "mesh", "a body mesh"
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise InputError(f"a body mesh must be a triangle mesh with faces, got {type(mesh).__name__}")
+        found = f"{len(mesh.faces)} triangles" if isinstance(mesh, trimesh.Trimesh) else type(mesh).__name__
+        raise InputError(f"{where}: needs a triangle mesh with at least one face, got {found} (an empty, truncated or "
+                         "non-mesh file?)")
     v = np.asarray(mesh.vertices, dtype=np.float64)
     if not np.all(np.isfinite(v)):
         raise InputError("body mesh vertices must be finite")

@@ -617,6 +617,15 @@ def test_a_closed_mesh_with_mixed_winding_is_refused():
         mesh_shape(trimesh.Trimesh(ball.vertices, faces, process=False))
 
 
+def test_a_body_mesh_file_without_triangles_is_refused_naming_the_file(tmp_path):
+    empty = tmp_path / "tooth.stl"
+    empty.write_text("x\n")  # trimesh reads this as a mesh with no faces
+    with pytest.raises(mw.InputError, match=r"tooth\.stl: needs a triangle mesh with at least one face, got 0 triangles"):
+        mesh_shape(empty)
+    with pytest.raises(mw.InputError, match="does not exist"):
+        mesh_shape(tmp_path / "missing.stl")
+
+
 def _rod_under_strip(use_memo: bool = True, turn_deg: float = 0.0, closed: bool = False):
     """A smooth rod (an open cylinder mesh along y, or a closed capsule; turned by turn_deg about z) rising 0.5 mm under a 4 x 2 mm strip
     clamped at both ends, between two rows of nodes: (model, solver, state, (rest positions, clamped nodes, rod axis
