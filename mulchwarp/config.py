@@ -276,7 +276,8 @@ def config_from_dict(cls: type[T], data: dict, source: str = "config") -> T:
         name, factor = _resolve_key(key, fields)
         if name is None:
             allowed = ", ".join(sorted(fields))
-            raise InputError(f"{source}: unknown key {key!r}; allowed keys (SI, or with _mm/_um/_mm_min/_km_h/_MPa): {allowed}")
+            hint = did_you_mean(key, fields)
+            raise InputError(f"{source}: unknown key {key!r}{hint}; allowed keys (SI, or with _mm/_um/_mm_min/_km_h/_MPa): {allowed}")
         if name in values:
             raise InputError(f"{source}: {name!r} given twice (as {key!r})")
         if factor != 1.0:
@@ -299,6 +300,28 @@ def load_config(cls: type[T], path) -> T:
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"config file {path}: invalid TOML ({exc})") from None
     return config_from_dict(cls, data, source=str(path))
+
+
+def close_keys(key: str, fields, most: int = 3) -> list:
+    """The names in ``fields`` that ``key`` may have meant (a name inside a longer one, as a flag's short name; a
+    typo), written with the unit suffix ``key`` has (``widht_mm``: ``width_mm``)."""
+    import difflib
+
+    names = sorted(fields)
+    wanted, si, suffix = key, "", ""
+    for unit, si_unit, _ in UNIT_SUFFIXES:
+        if key.lower().endswith(unit.lower()):  # _mpa: _MPa
+            wanted, si, suffix = key[: -len(unit)] + si_unit, si_unit, unit
+            break
+    inside = sorted((n for n in names if len(wanted) >= 4 and wanted in n), key=len)
+    near = inside + [n for n in difflib.get_close_matches(wanted, names, n=most, cutoff=0.6) if n not in inside]
+    return [n[: -len(si)] + suffix if si and n.endswith(si) else n for n in near[:most]]
+
+
+def did_you_mean(key: str, names) -> str:
+    """' (did you mean 'a' or 'b'?)' for an unknown ``key`` among ``names`` (:func:`close_keys`), or ''."""
+    close = close_keys(key, names)
+    return f" (did you mean {' or '.join(repr(k) for k in close)}?)" if close else ""
 
 
 def _resolve_key(key: str, fields: dict):

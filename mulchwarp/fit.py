@@ -115,7 +115,10 @@ def load_fit_spec(path, reference=None) -> FitSpec:
     data = load_toml(path, "fit spec")
     unknown = set(data) - FIT_KEYS
     if unknown:
-        raise InputError(f"{path}: unknown keys {sorted(unknown)}; allowed: {sorted(FIT_KEYS)}")
+        from .config import did_you_mean
+
+        listed = ", ".join(f"{k!r}{did_you_mean(k, FIT_KEYS)}" for k in sorted(unknown))
+        raise InputError(f"{path}: unknown keys {listed}; allowed: {sorted(FIT_KEYS)}")
     protocol = get(str(data.get("protocol", ""))).name if "protocol" in data else None
     if protocol is None:
         raise InputError(f"{path}: needs protocol = 'tensile' (or another protocol)")
@@ -250,7 +253,25 @@ def _trial_record(spec: FitSpec, summary: dict, status, seed, folder: str) -> di
     if spec.reference is not None and status != "failed":
         comparison = summary.get("reference") if compared_with(summary, spec.reference) else None
         ref = {k: spec.reference_weight * v for k, v in get(spec.protocol).residuals_from_reference(comparison).items()}
-    return {"seed": seed, "status": status, "values": values, "reference": ref, "folder": folder}
+    record = {"seed": seed, "status": status, "values": values, "reference": ref, "folder": folder}
+    missing = sorted(k for k in spec.targets if k not in summary) if summary and status != "failed" else []
+    if missing:  # a target no summary has (a typo): the fit stops at its first run (:func:`check_targets_exist`)
+        record["missing"] = missing
+        record["summary_numbers"] = sorted(k for k, v in summary.items() if _number(v) is not None)
+    return record
+
+
+def check_targets_exist(spec: FitSpec, record: dict) -> None:
+    """InputError when a run's summary.json has no key of one of the targets (a typo: every candidate would miss it,
+    and the fit would run for nothing), naming the summary's numeric keys; takes the record's own check out of it."""
+    from .config import did_you_mean
+
+    missing = record.pop("missing", None)
+    numbers = record.pop("summary_numbers", [])
+    if missing:
+        named = ", ".join(f"{k!r}{did_you_mean(k, numbers)}" for k in missing)
+        raise InputError(f"fit: [targets] {named}: not in a {spec.protocol} run's summary.json (its first run, "
+                         f"{record['folder']}); its numeric keys: {', '.join(numbers)}")
 
 
 def combine_trials(spec: FitSpec, x, trials: list) -> dict:
@@ -360,7 +381,7 @@ def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int |
           f"{int(opt['maxiter'])} more" + (f", until the line's crossing is known to {opt['xtol']:.4g} in {spec.names[0]}" if line_method else "")
           + ")" + (f" x {len(seeds)} seeds = {most * len(seeds)} runs" if spec.seeds else "")
           + f"; finished runs in {trials} are reused", file=sys.stderr, flush=True)  # fmt: skip
-    generation = [0]
+    generation, stopped = [0], []
 
     def parallel_map(_func, xs):
         from dask.distributed import as_completed
@@ -374,6 +395,12 @@ def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int |
         for done, fut in enumerate(as_completed(futures), start=1):  # a line per run: a generation can take an hour
             i = index[fut.key]
             runs[i] = r = fut.result()
+            try:
+                check_targets_exist(spec, r)
+            except InputError as exc:
+                client.cancel(futures)
+                stopped.append(exc)  # scipy's differential evolution re-raises what its map raises as a RuntimeError
+                raise
             x, seed = jobs[i]
             elapsed = time.perf_counter() - t_gen
             ran += not r["reused"]  # the ETA from the runs that ran (a reused one takes no time)
@@ -407,6 +434,10 @@ def run_fit(spec: FitSpec, out_dir, scheduler: str | None = None, workers: int |
                                          mutation=opt.get("mutation", (0.5, 1.0)), recombination=float(opt.get("recombination", 0.7)),
                                          polish=False, updating="deferred", workers=parallel_map, init="latinhypercube")  # fmt: skip
             nit, message, crossing = int(res.nit), str(res.message), None
+    except RuntimeError:
+        if stopped:
+            raise stopped[0] from None
+        raise
     finally:
         if own is not None:
             client.close()
@@ -729,7 +760,10 @@ def load_fit_folder(folder) -> tuple:
 
 def _read_trial(spec: FitSpec, folder: Path, seed) -> dict:
     summary = trial_finished(folder) or {}
-    return {**_trial_record(spec, summary, summary.get("status", "unfinished"), seed, folder.name), "reused": True}
+    record = _trial_record(spec, summary, summary.get("status", "unfinished"), seed, folder.name)
+    record.pop("missing", None)  # a finished fit's folder is read as it is (its run checked its targets)
+    record.pop("summary_numbers", None)
+    return {**record, "reused": True}
 
 
 def describe_fit(folder) -> list:

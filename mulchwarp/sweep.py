@@ -121,7 +121,10 @@ def load_sweep_spec(path) -> SweepSpec:
     data = load_toml(path, "sweep spec")
     unknown = set(data) - SPEC_KEYS
     if unknown:
-        raise InputError(f"{path}: unknown keys {sorted(unknown)}; allowed: {sorted(SPEC_KEYS)}")
+        from .config import did_you_mean
+
+        listed = ", ".join(f"{k!r}{did_you_mean(k, SPEC_KEYS)}" for k in sorted(unknown))
+        raise InputError(f"{path}: unknown keys {listed}; allowed: {sorted(SPEC_KEYS)}")
     if "protocol" not in data:
         raise InputError(f"{path}: needs protocol = one of the protocols ('tensile', 'tear', ...)")
     protocol = get(str(data["protocol"])).name
@@ -396,13 +399,16 @@ def _run_on(client, spec, out, trials, todo, results) -> None:
           f"workers" + (f", dashboard {link}" if link else ""), file=sys.stderr, flush=True)  # fmt: skip
     futures = {client.submit(run_trial, spec.protocol, t.config, str((out / t.folder).resolve()), spec.write_usd,
                              spec.write_pictures, spec.reference, key=f"trial-{t.key}", pure=False): t for t in todo}  # fmt: skip
-    t0, done = time.perf_counter(), 0
+    t0, done, checked = time.perf_counter(), 0, False
     try:
         for fut in as_completed(futures):
             t = futures[fut]
             r = fut.result()
             results[t.key] = r
             done += 1
+            if not checked and r["status"] != "failed" and r.get("summary"):
+                checked = True
+                _warn_missing_responses(spec, r["summary"], t.folder)
             write_results(out / "results.csv", trials, results)
             elapsed = time.perf_counter() - t0
             eta = elapsed / done * (len(todo) - done)
@@ -416,6 +422,19 @@ def _run_on(client, spec, out, trials, todo, results) -> None:
         print(f"sweep: interrupted after {done} of {len(todo)} trials; results.csv is consistent, rerun to resume",
               file=sys.stderr, flush=True)  # fmt: skip
         raise
+
+
+def _warn_missing_responses(spec: SweepSpec, summary: dict, folder: str) -> None:
+    """Say which of the spec's responses the first finished trial's summary.json has no key for (a typo: sweep.png and
+    statistics.json leave them out), with the names it may have meant; the trials go on."""
+    from .config import did_you_mean
+
+    missing = [k for k in spec.responses if k not in summary]
+    if missing:
+        numbers = sorted(k for k, v in summary.items() if isinstance(v, (int, float)) and not isinstance(v, bool))
+        named = ", ".join(f"{k!r}{did_you_mean(k, numbers)}" for k in missing)
+        print(f"sweep: warning: responses {named} are not in the summary.json of {folder} (the first trial to finish), so "
+              f"sweep.png and statistics.json leave them out; its numeric keys: {', '.join(numbers)}", file=sys.stderr, flush=True)
 
 
 def _finished_results(out: Path, trials: list, reference: str | None = None) -> dict:

@@ -12,6 +12,7 @@ import pytest
 
 from mulchwarp.protocols import tear, tensile
 from mulchwarp.calibration import model_pull_stiffness
+import mulchwarp as mw
 from mulchwarp.config import config_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -210,7 +211,21 @@ def test_config_file_unknown_key_and_units(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("width_mm = 10\nwidht_m = 0.01\n")
     r = _run(["-m", "mulchwarp", "tensile", "--config", str(bad), "--quiet"], tmp_path)
-    assert r.returncode == 2 and "unknown key 'widht_m'" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2 and "unknown key 'widht_m' (did you mean 'width_m'?)" in r.stderr and "Traceback" not in r.stderr
+    from mulchwarp.protocols.pullout import PulloutConfig
+
+    # a near name, written with the key's own unit suffix; a flag's short name inside a field's; nothing near: no hint
+    for key, meant in (("width_mm", "'strip_width_mm'"), ("soil_rolling", "'soil_rolling_friction'"), ("dept_mm", "'depth_mm'")):
+        with pytest.raises(mw.InputError, match=rf"unknown key '{key}' \(did you mean {meant}[ ?]"):
+            config_from_dict(PulloutConfig, {key: 1.0})
+    with pytest.raises(mw.InputError, match=r"unknown key 'bogus'; allowed keys"):
+        config_from_dict(PulloutConfig, {"bogus": 1.0})
+    spec = tmp_path / "sweep.toml"
+    spec.write_text('protocol = "tensile"\nsed = [0, 1]\n')
+    from mulchwarp.sweep import load_sweep_spec
+
+    with pytest.raises(mw.InputError, match=r"unknown keys 'sed' \(did you mean 'seeds'"):
+        load_sweep_spec(spec)
     with pytest.raises(Exception, match="given twice"):
         config_from_dict(tensile.TensileConfig, {"width_m": 0.01, "width_mm": 10})
     from mulchwarp.protocols.pickup import PickupConfig

@@ -401,6 +401,35 @@ def test_every_shipped_fit_spec_loads(name):
     assert spec.names and (spec.targets or spec.reference)
 
 
+def test_a_sweep_says_which_responses_no_summary_has_and_goes_on(tmp_path, client, capsys):
+    spec_path = tmp_path / "spec.toml"
+    spec_path.write_text(f'protocol = "tensile"\nusd = false\npictures = false\nresponses = ["peak_force", "elongation_at_peak"]\n'
+                         f'[base]\n{BASE}[grid]\nbond_strength_MPa = [8.0, 12.0]\n')  # fmt: skip
+    capsys.readouterr()
+    run_sweep(load_sweep_spec(spec_path), tmp_path / "sweep", client=client)
+    err = capsys.readouterr().err
+    assert err.count("sweep: warning: responses") == 1  # once, at the first trial to finish
+    assert "responses 'peak_force' (did you mean 'peak_force_N'?) are not in the summary.json" in err
+    assert "'elongation_at_peak'" not in err.split("sweep: warning:")[1].split("; its numeric keys")[0]
+    assert len(_rows(tmp_path / "sweep" / "results.csv")) == 2  # both trials ran
+
+
+def test_a_fit_whose_target_no_summary_has_stops_at_its_first_runs(tmp_path, client):
+    """A misspelt target ('peak_force' for peak_force_N) would cost every candidate a miss and fit nothing for an hour:
+    the fit stops at its first finished run with an InputError (not scipy's RuntimeError) naming the key it meant."""
+    from mulchwarp.fit import load_fit_spec, run_fit
+
+    spec_path = tmp_path / "fit.toml"
+    spec_path.write_text(f'protocol = "tensile"\n[base]\n{BASE}[parameters]\nbond_strength_MPa = [8.0, 16.0]\n'
+                         '[targets]\npeak_force = 0.6\n[optimizer]\nmaxiter = 1\npopsize = 2\nseed = 0\n')  # fmt: skip
+    with pytest.raises(InputError, match=r"'peak_force' \(did you mean 'peak_force_N'\?\): not in a tensile run's summary"):
+        run_fit(load_fit_spec(spec_path), tmp_path / "fit", client=client)
+    assert not (tmp_path / "fit" / "history.csv").exists()  # no generation was completed
+    spec_path.write_text(spec_path.read_text().replace("peak_force = ", "peak_force_N = ").replace("maxiter = 1", "maxiter = 0"))
+    report = run_fit(load_fit_spec(spec_path), tmp_path / "fit", client=client)  # spelt right, the same trials go on
+    assert report["evaluations"] >= 5
+
+
 def test_a_fit_over_seeds_judges_each_candidate_by_the_mean_of_its_seeds_runs(tmp_path, client):
     """seeds = [0, 1]: every candidate runs once per seed (a Weibull strength scatter, so the two runs differ), and its
     cost is that of the mean peak force. Checked against the trial folders' own files: each history row's two trials
