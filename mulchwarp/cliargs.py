@@ -144,8 +144,8 @@ def config_from_args(cls, args):
     try:
         return config_from_dict(cls, merged, source="command line")
     except InputError as exc:
-        msg = str(exc)
-        words = msg.removeprefix("command line: ").split()
+        msg = str(exc).removeprefix("command line: ")  # the flag says where it came from
+        words = msg.split()
         first = words[0] if words else ""
         pick = [n for n in overrides if n in flags and n == first] or [n for n in overrides if n in flags and _names(msg, n)]
         if pick:

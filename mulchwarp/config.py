@@ -285,7 +285,11 @@ def config_from_dict(cls: type[T], data: dict, source: str = "config") -> T:
                 raise InputError(f"{source}: {key} must be a number, got {value!r}")
             value = float(value) * factor
         values[name] = _coerce(fields[name], value, key, source)
-    return cls(**values)
+    try:
+        return cls(**values)
+    except InputError as exc:  # a value out of its range: say where it came from (the file, the sweep's trial)
+        msg = str(exc)
+        raise InputError(msg if msg.startswith(f"{source}: ") else f"{source}: {msg}") from None
 
 
 def load_config(cls: type[T], path) -> T:

@@ -141,14 +141,24 @@ def load_fit_spec(path, reference=None) -> FitSpec:
         if not lo <= v <= hi:
             raise InputError(f"{path}: start.{k} = {v:g} is outside its bounds [{lo:g}, {hi:g}]")
         start.append(v)
+    for table in ("targets", "weights"):
+        given = data.get(table, {})
+        if not isinstance(given, dict):
+            raise InputError(f"{path}: [{table}] must be a table of summary key = number, got {given!r}")
+        for k, v in given.items():
+            if _number(v) is None or (table == "targets" and v == 0) or (table == "weights" and v < 0):
+                moved = (f" ({k} = ... written after [{table}] belongs to that table in TOML: put it above the first [table])"
+                         if k in FIT_KEYS else "")  # fmt: skip
+                need = "a finite non-zero number (residuals are relative)" if table == "targets" else "a finite number >= 0"
+                raise InputError(f"{path}: {table}.{k} must be {need}, got {v!r}{moved}")
     targets = {k: float(v) for k, v in data.get("targets", {}).items()}
-    for k, v in targets.items():
-        if not math.isfinite(v) or v == 0.0:
-            raise InputError(f"{path}: targets.{k} must be a finite non-zero number (residuals are relative), got {v!r}")
     weights = {k: float(data.get("weights", {}).get(k, 1.0)) for k in targets}
     bad = set(data.get("weights", {})) - set(targets)
     if bad:
         raise InputError(f"{path}: weights for keys that are not targets: {sorted(bad)}")
+    reference_weight = data.get("reference_weight", 1.0)
+    if _number(reference_weight) is None or reference_weight < 0:
+        raise InputError(f"{path}: reference_weight must be a finite number >= 0, got {reference_weight!r}")
     ref = reference or data.get("reference")
     if ref is not None:  # a spec's file beside the spec; --reference's as given
         ref = checked_reference(get(protocol), ref, Path(path).parent if reference is None else None)
@@ -164,7 +174,7 @@ def load_fit_spec(path, reference=None) -> FitSpec:
                          f"[{'parameters' if 'seed' in params else 'base'}]")  # fmt: skip
     opt = _optimizer(path, data.get("optimizer", {}), names, bounds, targets, ref)
     spec = FitSpec(protocol, dict(data.get("base", {})), tuple(names), tuple(bounds), tuple(start), targets, weights, ref,
-                   float(data.get("reference_weight", 1.0)), opt, str(path), require_bool("usd", data.get("usd", False), path),
+                   float(reference_weight), opt, str(path), require_bool("usd", data.get("usd", False), path),
                    require_bool("pictures", data.get("pictures", False), path), tuple(seeds))  # fmt: skip
     cls = get(protocol).config_cls
     for corner in (spec.start, tuple(b[0] for b in bounds), tuple(b[1] for b in bounds)):
@@ -198,6 +208,19 @@ def _optimizer(path, given: dict, names: list, bounds: list, targets: dict, ref)
     if bad:
         raise InputError(f"{path}: unknown optimizer keys {sorted(bad)} for method {method!r}; allowed: {sorted(defaults)}")
     opt = {"method": method, **{k: v for k, v in defaults.items() if v is not None}, **given}
+    if method == "differential_evolution":
+        for k, low in (("maxiter", 0), ("popsize", 1), ("seed", 0)):
+            if not (isinstance(opt[k], int) and not isinstance(opt[k], bool) and low <= opt[k] <= (2**32 - 1 if k == "seed" else 1000)):
+                raise InputError(f"{path}: optimizer.{k} must be an integer in [{low}, {2**32 - 1 if k == 'seed' else 1000}], got {opt[k]!r}")
+        if _number(opt["tol"]) is None or opt["tol"] <= 0:
+            raise InputError(f"{path}: optimizer.tol must be a finite number > 0, got {opt['tol']!r}")
+        m = opt.get("mutation")
+        if m is not None and not ((_number(m) is not None and 0 <= m < 2) or (isinstance(m, list) and len(m) == 2
+                                  and all(_number(v) is not None and 0 <= v < 2 for v in m) and m[0] <= m[1])):  # fmt: skip
+            raise InputError(f"{path}: optimizer.mutation must be a number in [0, 2) or [low, high] within it, got {m!r}")
+        r = opt.get("recombination")
+        if r is not None and not (_number(r) is not None and 0 <= r <= 1):
+            raise InputError(f"{path}: optimizer.recombination must be a number in [0, 1], got {r!r}")
     if method == "line":
         if len(names) != 1 or len(targets) != 1 or ref is not None:
             raise InputError(f"{path}: optimizer.method 'line' fits one parameter to one target (it runs where a line through "

@@ -198,7 +198,7 @@ def expand_trials(spec: SweepSpec) -> list:
                 params = {**case, **point, **sample, **({"seed": seed} if seed is not None else {})}
                 merged = {**spec.base, **{k: v for k, v in params.items() if k != "case"}}
                 try:
-                    cfg = config_from_dict(protocol.config_cls, merged, source=f"{spec.source} (trial {params})")
+                    cfg = config_from_dict(protocol.config_cls, merged, source=f"{spec.source} ({f'trial {params}' if params else 'base'})")
                 except InputError:
                     raise
                 key = config_key(spec.protocol, cfg)

@@ -159,6 +159,32 @@ def test_fit_spec_switches_for_the_trials_outputs(tmp_path):
         load_fit_spec(path)
 
 
+@pytest.mark.parametrize("tail, message", [
+    ("[targets]\nmodulus_MPa = 6.8\nseeds = [0, 1]\n", r"targets\.seeds must be a finite non-zero number .*got \[0, 1\] \(seeds = \.\.\. written after \[targets\]"),
+    ('[targets]\nmodulus_MPa = "6.8"\n', r"targets\.modulus_MPa must be a finite non-zero number .*got '6\.8'"),
+    ("[targets]\nmodulus_MPa = 6.8\n[weights]\nmodulus_MPa = -1\n", r"weights\.modulus_MPa must be a finite number >= 0, got -1"),
+    ("[targets]\nmodulus_MPa = 6.8\n[optimizer]\nmaxiter = -1\n", r"optimizer\.maxiter must be an integer in \[0, 1000\], got -1"),
+    ("[targets]\nmodulus_MPa = 6.8\n[optimizer]\npopsize = 0\n", r"optimizer\.popsize must be an integer in \[1, 1000\], got 0"),
+    ("[targets]\nmodulus_MPa = 6.8\n[optimizer]\ntol = 0\n", r"optimizer\.tol must be a finite number > 0, got 0"),
+    ("[targets]\nmodulus_MPa = 6.8\n[optimizer]\nmutation = [1.5, 0.5]\n", r"optimizer\.mutation must be a number in \[0, 2\)"),
+    ("[targets]\nmodulus_MPa = 6.8\n[optimizer]\nrecombination = 1.5\n", r"optimizer\.recombination must be a number in \[0, 1\]"),
+    ("[targets]\nmodulus_MPa = 6.8\n", r"fit\.toml \(parameters \{'youngs_modulus_MPa': -4\.0\}\): youngs_modulus_Pa must be"),
+])
+def test_a_fit_spec_with_a_value_out_of_range_is_refused_naming_it(tmp_path, tail, message):
+    from mulchwarp.fit import load_fit_spec
+
+    low = "-4.0" if "youngs_modulus_MPa': -4" in message else "4.0"
+    path = tmp_path / "fit.toml"
+    path.write_text(f'protocol = "tensile"\nreference_weight = 1\n[base]\n{BASE}[parameters]\nyoungs_modulus_MPa = [{low}, 12.0]\n{tail}')
+    with pytest.raises(InputError, match=message):
+        load_fit_spec(path)
+    if low == "4.0":  # the same spec with the bad line taken out loads
+        good = "\n".join(line for line in path.read_text().splitlines() if not any(k in line for k in ("seeds", '"6.8"', "= -1", "popsize",
+                                                                                                  "tol", "mutation", "recombination")))
+        path.write_text(good + ("\nmodulus_MPa = 6.8\n" if '"6.8"' in tail else "\n"))
+        load_fit_spec(path)
+
+
 def test_a_fit_takes_each_protocols_own_reference_and_its_residuals(tmp_path):
     """The repose test's --reference is a heap profile: a fit takes it (read by the protocol's own reader), its trials
     run compared with it, and its residuals are the heap's (angle and profile), from the comparison the trial's
