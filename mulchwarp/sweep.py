@@ -71,6 +71,11 @@ DEFAULT_RESPONSES = {
 SEED_STATISTICS_KEYS = ("elongation_at_separation", "peak_force_N", "mean_tear_force_N", "tensile_strength_MPa")
 #: A trial's statuses that mean it ran to its end (its stop rule, or the protocol's end): it counts in the plots and statistics.
 FINISHED_STATUSES = ("separated", "max_elongation")
+SAMPLE_KEYS = {"method", "count", "seed", "ranges"}
+
+#: The most trials one sweep spec may make (a grid's product grows fast; each trial is a run folder)
+MAX_TRIALS = 100_000
+
 SPEC_KEYS = {"protocol", "usd", "pictures", "seeds", "responses", "base", "grid", "sample", "name", "cases", "reference"}
 
 
@@ -128,33 +133,55 @@ def load_sweep_spec(path) -> SweepSpec:
     if "protocol" not in data:
         raise InputError(f"{path}: needs protocol = one of the protocols ('tensile', 'tear', ...)")
     protocol = get(str(data["protocol"])).name
+    for table in ("base", "grid", "sample"):
+        if not isinstance(data.get(table, {}), dict):
+            raise InputError(f"{path}: [{table}] must be a table of key = value, got {data[table]!r}")
     grid = dict(data.get("grid", {}))
     for k, v in grid.items():
         if not isinstance(v, list) or not v:
             raise InputError(f"{path}: grid.{k} must be a non-empty list, got {v!r}")
+        twice = [x for i, x in enumerate(v) if x in v[:i]]
+        if twice:
+            raise InputError(f"{path}: grid.{k} lists {twice[0]!r} twice (each value is one trial)")
     sample = dict(data.get("sample", {}))
     if sample:
-        bad = set(sample) - {"method", "count", "seed", "ranges"}
+        bad = set(sample) - SAMPLE_KEYS
         if bad:
-            raise InputError(f"{path}: unknown sample keys {sorted(bad)}; allowed: method, count, seed, ranges")
+            from .config import did_you_mean
+
+            listed = ", ".join(f"{k!r}{did_you_mean(k, SAMPLE_KEYS)}" for k in sorted(bad))
+            raise InputError(f"{path}: unknown sample keys {listed}; allowed: method, count, seed, ranges")
         if sample.get("method", "lhs") not in ("lhs", "random"):
             raise InputError(f"{path}: sample.method must be 'lhs' or 'random', got {sample.get('method')!r}")
         count = sample.get("count")
-        if not isinstance(count, int) or isinstance(count, bool) or count < 1:
-            raise InputError(f"{path}: sample.count must be an integer >= 1, got {count!r}")
+        if not isinstance(count, int) or isinstance(count, bool) or not 1 <= count <= MAX_TRIALS:
+            raise InputError(f"{path}: sample.count must be an integer in [1, {MAX_TRIALS}], got {count!r}")
+        seed = sample.get("seed", 0)
+        if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+            raise InputError(f"{path}: sample.seed must be an integer >= 0, got {seed!r}")
         ranges = sample.get("ranges", {})
-        if not ranges:
+        if not isinstance(ranges, dict) or not ranges:
             raise InputError(f"{path}: [sample.ranges] needs at least one key = [low, high]")
         for k, r in ranges.items():
             if not (isinstance(r, list) and len(r) == 2 and all(isinstance(x, (int, float)) for x in r) and r[0] < r[1]):
                 raise InputError(f"{path}: sample.ranges.{k} must be [low, high] with low < high, got {r!r}")
-    seeds = tuple(data.get("seeds", ()))
-    if any(not isinstance(s, int) or s < 0 for s in seeds):
-        raise InputError(f"{path}: seeds must be non-negative integers, got {list(seeds)}")
-    responses = tuple(data.get("responses", DEFAULT_RESPONSES.get(protocol, ())))
+    seeds = data.get("seeds", [])
+    if not isinstance(seeds, list) or any(not isinstance(s, int) or isinstance(s, bool) or s < 0 for s in seeds):
+        raise InputError(f"{path}: seeds must be a list of non-negative integers, got {seeds!r}")
+    if len(set(seeds)) != len(seeds):
+        raise InputError(f"{path}: seeds lists a seed twice: {seeds}")
+    seeds = tuple(seeds)
+    responses = data.get("responses", list(DEFAULT_RESPONSES.get(protocol, ())))
+    if not isinstance(responses, list) or any(not isinstance(r, str) for r in responses):
+        raise InputError(f"{path}: responses must be a list of summary keys, e.g. [\"peak_force_N\"], got {responses!r}")
+    responses = tuple(responses)
     cases = data.get("cases", [])
     if not isinstance(cases, list) or any(not isinstance(c, dict) for c in cases):
         raise InputError(f"{path}: cases must be a list of tables ([[cases]] blocks), got {cases!r}")
+    total = max(1, len(cases)) * math.prod(len(v) for v in grid.values()) * (sample.get("count", 1) if sample else 1) * max(1, len(seeds))
+    if total > MAX_TRIALS:
+        raise InputError(f"{path}: {total:,} trials (cases x grid x samples x seeds); at most {MAX_TRIALS:,} in one sweep: "
+                         "split it, or sample the space ([sample] count = N)")
     labels = [str(c.get("case", "")) for c in cases]
     if any(not lab for lab in labels) or len(set(labels)) != len(labels):
         raise InputError(f"{path}: every [[cases]] block needs its own case = \"label\", got {labels}")

@@ -143,6 +143,27 @@ def test_dry_run_and_bad_specs(tmp_path, capsys):
         assert f"{key} must be true or false, got 'false'" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("body, message", [
+    ("seeds = [1, 1]\n", r"seeds lists a seed twice: \[1, 1\]"),
+    ("seeds = 3\n", r"seeds must be a list of non-negative integers, got 3"),
+    ("seeds = [true]\n", r"seeds must be a list of non-negative integers"),
+    ('responses = "peak_force_N"\n', r"responses must be a list of summary keys.*got 'peak_force_N'"),  # not its 12 letters
+    ("grid = 5\n", r"\[grid\] must be a table"),
+    ("[grid]\nbond_strength_MPa = [5, 8, 5]\n", r"grid\.bond_strength_MPa lists 5 twice"),
+    ("[sample]\ncont = 3\n", r"unknown sample keys 'cont' \(did you mean 'count'\?\)"),
+    ("[sample]\ncount = 100000000\n[sample.ranges]\nbond_strength_MPa = [1, 5]\n", r"sample\.count must be an integer in \[1, 100000\]"),
+    ('[sample]\ncount = 3\nseed = "x"\n[sample.ranges]\nbond_strength_MPa = [1, 5]\n', r"sample\.seed must be an integer >= 0"),
+    ("seeds = [0, 1, 2, 3]\n[grid]\n" + "".join(f"{k} = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0]\n" for k in
+     ("bond_strength_MPa", "youngs_modulus_MPa", "yield_strain", "hardening_ratio", "break_strain")), r"400,000 trials .*at most 100,000"),
+    ("[base]\nwidth_mm = -4\n", r"spec\.toml \(base\): width_m must be finite and > 0"),
+])
+def test_a_sweep_spec_that_makes_no_sense_is_refused_before_anything_runs(tmp_path, body, message):
+    spec_path = tmp_path / "spec.toml"
+    spec_path.write_text('protocol = "tensile"\n' + body)
+    with pytest.raises(InputError, match=message):
+        load_sweep_spec(spec_path)
+
+
 def test_fit_spec_switches_for_the_trials_outputs(tmp_path):
     from mulchwarp.fit import load_fit_spec
 
