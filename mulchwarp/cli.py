@@ -193,6 +193,8 @@ def _describe(path) -> str:
     from .usd import describe_run
 
     ckpt = Path(path) / CHECKPOINT_NAME
+    if not Path(path).exists():
+        raise InputError(f"{path} does not exist (inspect takes a run, sweep or fit folder, or a USD file)")
     if Path(path).is_dir() and (Path(path) / "sweep.json").is_file():  # a sweep folder, not a run
         from .sweep import describe_sweep
 
@@ -206,6 +208,9 @@ def _describe(path) -> str:
         text = describe_run(path)
     except FileNotFoundError as exc:
         if not (folder or ckpt.is_file()):
+            if Path(path).is_dir():
+                raise InputError(f"{path} is not a run, sweep or fit folder: it has no config.resolved.json, summary.json, "
+                                 "curve.csv, sweep.json, fit_spec.json or USD file") from None
             raise
         text = f"USD: none ({exc}: a --no-usd run, a sweep trial with usd = false, or a run killed before its first USD save)"
     if any(line.startswith("protocol:") for line in folder):  # the folder's line names it already

@@ -30,6 +30,8 @@ def export_vtk(run_dir, out_dir=None) -> Path:
     from .usd import find_usd, read_run_usd
 
     run_dir = Path(run_dir)
+    if not run_dir.exists():
+        raise InputError(f"{run_dir} does not exist")
     try:
         usd_path = find_usd(run_dir)
     except FileNotFoundError:

@@ -693,3 +693,17 @@ def test_the_contact_check_flags_each_overlap_over_a_tenth_of_its_radius(caplog)
     film = contact_check({**under, "max_soil_film_overlap_ratio": 0.114}, r)  # names the finer film steps to rerun with
     assert not film["held"] and "soil into the film by 11.4%" in film["warnings"][0] and "--film-substeps" in film["warnings"][0]
     assert contact_check({"peak_force_N": 1.0}, r) == {"limit_ratio": 0.1, "ratios": {}, "held": True, "warnings": []}
+
+
+def test_the_folder_commands_say_when_a_path_does_not_exist_or_is_no_run_folder(tmp_path, capsys):
+    from mulchwarp.cli import main
+
+    missing, empty = tmp_path / "nowhere", tmp_path / "empty"
+    empty.mkdir()
+    for args in (["inspect", missing], ["replot", missing], ["resume", missing], ["export", missing, "--format", "vtk"]):
+        capsys.readouterr()
+        assert main([str(a) for a in args]) == 2
+        assert f"{missing} does not exist" in _one_line_error(capsys.readouterr().err), args
+    assert main(["inspect", str(empty)]) == 2
+    line = _one_line_error(capsys.readouterr().err)
+    assert f"{empty} is not a run, sweep or fit folder" in line and "config.resolved.json" in line

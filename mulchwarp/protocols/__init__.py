@@ -183,6 +183,8 @@ def replot(run_dir, animate: bool = False) -> Path:
 
 def _read_resolved(run_dir: Path) -> dict:
     resolved_path = run_dir / "config.resolved.json"
+    if not run_dir.exists():
+        raise InputError(f"{run_dir} does not exist")
     if not resolved_path.exists():
         raise InputError(f"{run_dir} is not a run folder (no config.resolved.json)")
     try:
