@@ -65,6 +65,50 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _subparser(parser: argparse.ArgumentParser, command: str) -> argparse.ArgumentParser:
+    """The subcommand's own parser (its usage and its flags)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction) and command in action.choices:
+            return action.choices[command]
+    return parser
+
+
+def _flag_hints(sub: argparse.ArgumentParser, command: str, extras: list) -> str:
+    """'; --x: did you mean --y?' for each unknown ``--flag`` in ``extras``: a near flag (a typo, a flag's name inside
+    it or it inside a flag's), the flag of the config key it spells (``--soil-rolling-friction``: ``--soil-rolling``),
+    or, for a config key without a flag, how to set it (a --config file)."""
+    import dataclasses
+    import difflib
+
+    from .config import _resolve_key
+    from .fields import FLAG
+    from .protocols import PROTOCOLS
+
+    options = sorted({o for a in sub._actions for o in a.option_strings if o.startswith("--")})
+    cls = PROTOCOLS[command].config_cls if command in PROTOCOLS else None
+    fields = {f.name: f for f in dataclasses.fields(cls)} if cls else {}
+    hints = []
+    for arg in extras:
+        flag = arg.split("=", 1)[0]
+        if not flag.startswith("--"):
+            continue
+        key = flag[2:].replace("-", "_")
+        name, _ = _resolve_key(key, fields) if fields else (None, 1.0)
+        if name is None and fields:  # a unit spelt in its case: --bond-strength-mpa
+            name, _ = _resolve_key(key.replace("_mpa", "_MPa").replace("_pa", "_Pa").replace("_n_m", "_N_m"), fields)
+        if name is not None:
+            own = fields[name].metadata.get(FLAG)
+            hints.append(f"{flag}: did you mean {own}?" if own else
+                         f"{flag}: {name} has no flag; set it in a TOML file given with --config ({key} = ...)")
+            continue
+        word = flag[2:]
+        near = difflib.get_close_matches(flag, options, n=2, cutoff=0.75)
+        near += [o for o in options if o not in near and min(len(word), len(o) - 2) >= 4 and (o[2:] in word or word in o[2:])]
+        if near:
+            hints.append(f"{flag}: did you mean {' or '.join(near[:3])}?")
+    return "; " + "; ".join(hints) if hints else ""
+
+
 def _dask_arguments(p) -> None:
     p.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler (default: a LocalCluster)")
     p.add_argument("--workers", type=int, metavar="N", help="LocalCluster worker processes (default: one per core)")
@@ -73,7 +117,10 @@ def _dask_arguments(p) -> None:
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extras = parser.parse_known_args(argv)
+    if extras:  # argparse's own message, with the flags each unknown one may have meant
+        sub = _subparser(parser, args.command)
+        sub.error(f"unrecognized arguments: {' '.join(extras)}{_flag_hints(sub, args.command, extras)}")
     verbose = getattr(args, "verbose", False)
     if args.command == "inspect":
         return _guarded(args.command, lambda: print(_describe(args.path)) or 0, verbose)

@@ -707,3 +707,43 @@ def test_the_folder_commands_say_when_a_path_does_not_exist_or_is_no_run_folder(
     assert main(["inspect", str(empty)]) == 2
     line = _one_line_error(capsys.readouterr().err)
     assert f"{empty} is not a run, sweep or fit folder" in line and "config.resolved.json" in line
+
+
+@pytest.mark.parametrize("args, hint", [
+    (["tensile", "--widht-mm", "4"], "--widht-mm: did you mean --width-mm"),  # a typo
+    (["pullout", "--soil-rolling-friction", "0.2"], "--soil-rolling-friction: did you mean --soil-rolling?"),  # the TOML key as a flag
+    (["pickup", "--lift-height-mm", "5"], "--lift-height-mm: did you mean --lift-mm?"),
+    (["repose", "--rolling", "0.1"], "--rolling: did you mean"),  # a flag's name inside others'
+    (["pickup", "--hold-time-s=0.1"], "--hold-time-s: did you mean --hold-ms?"),
+])
+def test_an_unknown_flag_is_refused_with_the_flag_it_may_have_meant(args, hint, capsys):
+    from mulchwarp.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(args)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "usage: mulchwarp" in err
+    assert f"error: unrecognized arguments: {' '.join(args[1:])}; {hint}" in err
+
+
+def test_a_config_key_without_a_flag_says_how_to_set_it(capsys):
+    import dataclasses
+
+    from mulchwarp.cli import main
+    from mulchwarp.fields import FLAG
+    from mulchwarp.protocols import PROTOCOLS
+
+    from mulchwarp.cli import _subparser, build_parser
+
+    parser = build_parser()
+    for name, protocol in PROTOCOLS.items():
+        options = {o for a in _subparser(parser, name)._actions for o in a.option_strings}
+        bare = [f.name for f in dataclasses.fields(protocol.config_cls) if not f.metadata.get(FLAG) and "--" + f.name.replace("_", "-") not in options]
+        if bare:
+            break
+    else:
+        pytest.skip("every config key has a flag")
+    flag = "--" + bare[0].replace("_", "-")
+    with pytest.raises(SystemExit):
+        main([name, flag, "1"])
+    assert f"{flag}: {bare[0]} has no flag; set it in a TOML file given with --config ({bare[0]} = ...)" in capsys.readouterr().err
