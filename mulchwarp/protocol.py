@@ -36,7 +36,7 @@ from .observers import CsvObserver, Frame, FrameContext, FrameKeeper, ProgressOb
 from .reference import ReferenceCurve, compare_reference, read_reference  # noqa: F401 - protocols use them from here
 from .resume import DEFAULT_EVERY_S as DEFAULT_CHECKPOINT_EVERY_S
 from .resume import Resume, RunCheckpointer, RunProgress, blas_cores, check_every_s, cpu_description, package_versions
-from .runfolder import LOCK_NAME, prepare_run_dir, read_curve, unlock  # noqa: F401
+from .runfolder import LOCK_NAME, SOIL_BASE_NAME, prepare_run_dir, read_curve, unlock  # noqa: F401
 from .solver import Solver
 
 log = logging.getLogger(__name__)
@@ -804,6 +804,8 @@ def run_and_report(protocol, setup: ProtocolSetup, out_dir=None, reference=None,
     try:
         resolved = resolved_inputs(protocol, setup)
         write_json_atomic(out / "config.resolved.json", resolved)
+        if getattr(setup, "base_bed", None) is not None:  # a soil scene's poured bed (atomically; ~0.1 MB)
+            setup.base_bed.save(out / SOIL_BASE_NAME)
         if progress is not False:
             print(f"{setup.spec.name}: {size['text']}", file=sys.stderr, flush=True)
         checkpointer = None

@@ -14,8 +14,11 @@ import logging
 
 log = logging.getLogger(__name__)
 
+#: A soil scene's poured bed, kept in its run folder: the model is built again from it without pouring (replot, --animate)
+SOIL_BASE_NAME = "soil_base.npz"
+
 RUN_FILES = ("curve.csv", "summary.json", "config.resolved.json", "*.png", "*.usd", "*.usdc", "*.usda", "*.pvd", "vtk", "*.tmp*",
-             "resume.ckpt.npz", "*.gif")
+             "resume.ckpt.npz", "*.gif", SOIL_BASE_NAME)
 LOCK_NAME = ".mulchwarp-run.lock"
 
 

@@ -197,7 +197,11 @@ def test_ctrl_c_in_post_processing_keeps_the_summary_and_replot_finishes_it(tmp_
     monkeypatch.undo()
     assert main(["replot", str(out)]) == 0
     done = _strict_load(out / "summary.json")
-    assert done["peak_force_N"] > 0 and (out / "curve.png").exists()
+    assert done["peak_force_N"] > 0 and (out / "curve.png").exists() and done["postprocessing"] == "done (replot)"
+    stamp = (out / "summary.json").stat().st_mtime_ns
+    time.sleep(0.01)
+    assert main(["replot", str(out)]) == 0  # a summary a replot finished is not made again (a soil scene's needs its burial)
+    assert (out / "summary.json").stat().st_mtime_ns == stamp
 
 
 def test_sigterm_stops_like_ctrl_c_and_keeps_the_outputs(tmp_path):

@@ -62,6 +62,34 @@ def test_pullout_writes_a_run_folder_that_replot_inspect_and_export_read(shallow
     assert sorted((out / "vtk").glob("soil_*.vtu"))
 
 
+def test_a_replot_builds_the_model_from_the_folders_own_bed_and_settles_nothing(shallow, tmp_path, monkeypatch):
+    """After a new version of the code (or `mulchwarp cache --clear`) no prepared scene fits: a replot builds the model
+    from the run folder's soil_base.npz and does not pour or bury again (minutes for the pickup), and draws the same
+    pictures as the run."""
+    import matplotlib.image as mpimg
+
+    from mulchwarp.protocols import replot
+    from mulchwarp.soilbed import load_bed
+
+    out, summary = shallow
+    folder = tmp_path / "run"
+    import shutil
+
+    shutil.copytree(out, folder)
+    assert load_bed(folder / "soil_base.npz").positions_m.shape[0] > 0
+    drawn = {n: mpimg.imread(folder / n) for n in ("curve.png", "top.png")}
+    empty = tmp_path / "empty-cache"
+    monkeypatch.setenv("MULCHWARP_CACHE_DIR", str(empty))
+    monkeypatch.setattr(pullout, "prepared_state", lambda *a, **k: pytest.fail("a replot settled the burial again"))
+    monkeypatch.setattr(pullout, "_base_bed", lambda *a, **k: pytest.fail("a replot poured the base again"))
+    for n in drawn:
+        (folder / n).unlink()
+    replot(folder)
+    for n, before in drawn.items():
+        np.testing.assert_array_equal(mpimg.imread(folder / n), before)
+    assert not list(empty.glob("pullout_*"))  # nothing poured or buried into the cache
+
+
 def test_pullout_forces_balance_and_nothing_passes_through(shallow):
     out, summary = shallow
     header, data = _read_csv(out / "curve.csv")

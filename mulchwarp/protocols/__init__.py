@@ -36,7 +36,10 @@ class Protocol:
         title: the standard and paper section it reproduces (in summaries).
         help: one line for ``mulchwarp --help``.
         config_cls: its frozen config dataclass.
-        build: config -> ProtocolSetup (model, solver, control, spec; nothing runs).
+        build: config -> ProtocolSetup (model, solver, control, spec; nothing runs). A soil scene's build also takes
+            ``log`` (its preparation's lines), ``base_bed`` (a run folder's poured bed) and ``prepare`` (False: the
+            model alone, its burial or fill not settled), and sets ``setup.base_bed`` for the run folder to keep
+            (:meth:`build_logged`, :func:`replot`).
         summarize: (setup, result, resolved, reference, out) -> summary dict.
         write_pictures: (setup, result, summary, out) -> None.
         format_summary: summary -> a few lines for the terminal.
@@ -99,14 +102,16 @@ class Protocol:
                               overwrite=overwrite, force=force, animate=animate, checkpoint_every_s=checkpoint_every_s,
                               pictures=pictures)  # fmt: skip
 
-    def build_logged(self, config, build_log=print):
+    def build_logged(self, config, build_log=print, **options):
         """``build(config)``, its lines through ``build_log`` where the build takes a ``log`` (the soil protocols'
-        preparation)."""
+        preparation), and those of ``options`` its build takes (the soil protocols' ``base_bed`` and ``prepare``)."""
         import inspect
 
-        if "log" in inspect.signature(self.build).parameters:
-            return self.build(config, log=build_log)
-        return self.build(config)
+        params = inspect.signature(self.build).parameters
+        kw = {k: v for k, v in options.items() if k in params}
+        if "log" in params:
+            kw["log"] = build_log
+        return self.build(config, **kw)
 
 
 def register(protocol: Protocol) -> Protocol:
@@ -149,7 +154,6 @@ def replot(run_dir, animate: bool = False) -> Path:
     run_dir = Path(run_dir)
     resolved = _read_resolved(run_dir)
     protocol = protocol_of_run(resolved)
-    setup = _build_run(protocol, run_dir, resolved)
     summary_path = run_dir / "summary.json"
     summary = None
     if summary_path.exists():
@@ -157,10 +161,14 @@ def replot(run_dir, animate: bool = False) -> Path:
             summary = json.loads(summary_path.read_text(encoding="utf-8"))
         except (UnicodeDecodeError, json.JSONDecodeError):
             summary = None
+    # the pictures need the model only: a soil scene's is built from the folder's own poured bed, and its burial is not
+    # settled again (minutes after a new version of the code); a summary to rebuild needs the scene as it was run
+    summarized = summary is not None and str(summary.get("postprocessing", "")).startswith("done")  # the run's, or a replot's
+    setup = _build_run(protocol, run_dir, resolved, prepare=not summarized)
     result = load_result(run_dir, summary)
     ref_file = (summary or {}).get("reference", {}).get("file")
     ref = protocol.load_reference(ref_file) if ref_file and Path(ref_file).exists() else None
-    if summary is None or summary.get("postprocessing") != "done":
+    if not summarized:
         # warn=False: the protocol's own summarize says the warnings that apply to it (a repose or a pickup has no
         # clamp forces to compare at small strain)
         base = summary or common_summary(result, setup.model, float(result.column("force_N").max()) if result.rows.size else 0.0,
@@ -193,11 +201,17 @@ def _read_resolved(run_dir: Path) -> dict:
         raise InputError(f"{resolved_path}: not readable JSON ({exc})") from None
 
 
-def _build_run(protocol: Protocol, run_dir: Path, resolved: dict, build_log=print):
-    """The setup of the run in ``run_dir``, built again from its config.resolved.json (``resolved``)."""
+def _build_run(protocol: Protocol, run_dir: Path, resolved: dict, build_log=print, prepare: bool = True):
+    """The setup of the run in ``run_dir``, built again from its config.resolved.json (``resolved``) and, for a soil
+    scene, the poured bed the folder keeps (:data:`mulchwarp.runfolder.SOIL_BASE_NAME`; a folder from before it was
+    kept: the cache's, or poured again). ``prepare=False``: the model alone, the scene's burial or fill not settled
+    (its pictures)."""
     from ..config import config_from_dict
+    from ..runfolder import SOIL_BASE_NAME
 
-    return protocol.build_logged(config_from_dict(protocol.config_cls, resolved["config"], source=str(run_dir / "config.resolved.json")), build_log)
+    config = config_from_dict(protocol.config_cls, resolved["config"], source=str(run_dir / "config.resolved.json"))
+    base = run_dir / SOIL_BASE_NAME
+    return protocol.build_logged(config, build_log, base_bed=base if base.is_file() else None, prepare=prepare)
 
 
 def resume(run_dir, progress=None, checkpoint_every_s: float | None = DEFAULT_CHECKPOINT_EVERY_S, force: bool = False,

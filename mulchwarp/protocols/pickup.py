@@ -419,7 +419,10 @@ def _relax_film(model, solver, state, control, steps: int = 20_000, log=print) -
     return taken
 
 
-def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
+def build(config: PickupConfig | None = None, log=print, base_bed=None, prepare: bool = True) -> ProtocolSetup:
+    """The pickup's model, solver and spec: the bin poured (or ``base_bed``, a run folder's own
+    :data:`mulchwarp.soilbed.SOIL_BASE_NAME`), the film laid and its edges buried, then relaxed (both kept in the cache).
+    ``prepare=False``: the model as built, without the burial's state (what a run folder's pictures need)."""
     cfg = config or PickupConfig()
     from ..soilbed import BedSpec, cache_dir, load_bed, load_prepared, pour_bed_saying, settle_and_keep
     from ..solver import Solver
@@ -429,7 +432,9 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
     material, pair, _ = cfg.soil_parts()
     key = _prep_key(cfg)
     bed_path = cache_dir() / f"pickup_base_{_bed_key(cfg)}.npz"
-    if bed_path.exists():
+    if base_bed is not None:
+        base = load_bed(base_bed)
+    elif bed_path.exists():
         base = load_bed(bed_path)
     else:
         log(f"pickup: pouring the bin ({g['bin_length_m'] * 1e3:.0f} x {g['bin_width_m'] * 1e3:.0f} x {g['soil_depth_m'] * 1e3:.0f} mm)")
@@ -456,7 +461,7 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
         solver.add_force_term(AirDrag(model, cfg.air_drag_coefficient))
     # the burial: settled once on a twin model whose film is 100 x heavier (a 10x longer step), kept on disk
     path = cache_dir() / f"pickup_{key}.npz"
-    kept = load_prepared(path, model)
+    kept = load_prepared(path, model) if prepare else (model.state(), model.control(), {})
     if kept is None:
         _, twin_builder, _ = _scene(cfg, base, 100.0)
         # the tool stands 0.2 m above the bin while the edges settle (the same bodies, so the state fits the run's model)
@@ -553,6 +558,7 @@ def build(config: PickupConfig | None = None, log=print) -> ProtocolSetup:
         usd_soil_every=cfg.usd_soil_every,
     )
     setup = ProtocolSetup(cfg, film, model, solver, control, spec)
+    setup.base_bed = base  # the run folder keeps it: its pictures are drawn again without pouring (protocols.replot)
     setup.scene = dict(info, tool_bodies=tool_names, hold_time_s=cfg.hold_time_s, surface_height_m=z_surface, film_height_m=z_film, travel_m=travel, enter_time_s=t0, pass_time_s=t1, lift_time_s=t2)
     return setup
 

@@ -190,8 +190,10 @@ class PulloutStop:
 PulloutSetup = ProtocolSetup
 
 
-def build(config: PulloutConfig | None = None, log=print) -> PulloutSetup:
-    """Pour the base, bury the strip (both cached), and make the model, solver and spec of the pull."""
+def build(config: PulloutConfig | None = None, log=print, base_bed=None, prepare: bool = True) -> PulloutSetup:
+    """Pour the base (or take ``base_bed``, a run folder's own :data:`mulchwarp.soilbed.SOIL_BASE_NAME`), bury the strip
+    (both cached), and make the model, solver and spec of the pull. ``prepare=False``: the model as built, without
+    the burial's state (what a run folder's pictures need)."""
     cfg = config or PulloutConfig()
     from ..solver import Solver
     from ..forces import BondForces
@@ -199,7 +201,9 @@ def build(config: PulloutConfig | None = None, log=print) -> PulloutSetup:
     from ..soilbed import cache_dir, load_bed
 
     bed_path = cache_dir() / f"pullout_base_{cfg.prep_key()}.npz"
-    if bed_path.exists():
+    if base_bed is not None:
+        base = load_bed(base_bed)
+    elif bed_path.exists():
         base = load_bed(bed_path)
     else:
         log(f"pullout: pouring the base bed ({cfg.bin_m[0] * 1e3:.0f} x {cfg.bin_m[1] * 1e3:.0f} x {cfg.base_depth_m * 1e3:.0f} mm)")
@@ -213,7 +217,7 @@ def build(config: PulloutConfig | None = None, log=print) -> PulloutSetup:
                     self_contact=cfg.self_contact, threads=cfg.threads, film_substeps=cfg.film_substeps)  # fmt: skip
     dt = cfg.dt_s if cfg.dt_s is not None else cfg.dt_safety * solver.stable_dt_s
     model.check_time_step(dt)
-    state, control, info = prepared_state(cfg, model, solver, base, log=log)
+    state, control, info = prepared_state(cfg, model, solver, base, log=log) if prepare else (model.state(), model.control(), {})
     length, _ = cfg.bin_m
     x = film.node_pos_m
     tail = np.flatnonzero(x[:, 0] < x[:, 0].min() + 0.5 * cfg.spacing_m)
@@ -243,6 +247,7 @@ def build(config: PulloutConfig | None = None, log=print) -> PulloutSetup:
         usd_soil_every=cfg.usd_soil_every,
     )
     setup = ProtocolSetup(cfg, film, model, solver, control, spec)
+    setup.base_bed = base  # the run folder keeps it: its pictures are drawn again without pouring (protocols.replot)
     setup.burial = dict(info, strip_height_m=z_film, front_x_m=length)
     return setup
 

@@ -99,7 +99,9 @@ def _fill(cfg: ReposeConfig):
     return pos, radii
 
 
-def build(config: ReposeConfig | None = None, log=print) -> ProtocolSetup:
+def build(config: ReposeConfig | None = None, log=print, prepare: bool = True) -> ProtocolSetup:
+    """The lifting-cylinder test's model, solver and spec, the tube filled and settled (cached). ``prepare=False``: the
+    model as built, the fill unsettled (what a run folder's pictures need)."""
     cfg = config or ReposeConfig()
     from ..model import ModelBuilder
     from ..soil import Soil
@@ -132,7 +134,7 @@ def build(config: ReposeConfig | None = None, log=print) -> ProtocolSetup:
     solver = Solver(model, gravity_m_s2=(0.0, 0.0, -cfg.gravity_m_s2), threads=cfg.threads)
     dt = cfg.dt_s if cfg.dt_s is not None else cfg.dt_safety * solver.stable_dt_s
     model.check_time_step(dt)
-    state, control = _settled_fill(cfg, model, solver, dt, log)
+    state, control = _settled_fill(cfg, model, solver, dt, log) if prepare else (model.state(), model.control())
     speed = cfg.lift_speed_m_s * cfg.speedup
     rows_per_s = cfg.frames / (height / speed + cfg.settle_time_s)
     # the tube clears the heap by the time its bottom is 0.5 mm above the heap's top (HeapAtRest), and the run stops
