@@ -421,7 +421,7 @@ def _relax_film(model, solver, state, control, steps: int = 20_000, log=print) -
 
 def build(config: PickupConfig | None = None, log=print, base_bed=None, prepare: bool = True) -> ProtocolSetup:
     """The pickup's model, solver and spec: the bin poured (or ``base_bed``, a run folder's own
-    :data:`mulchwarp.soilbed.SOIL_BASE_NAME`), the film laid and its edges buried, then relaxed (both kept in the cache).
+    :data:`mulchwarp.runfolder.SOIL_BASE_NAME`), the film laid and its edges buried, then relaxed (both kept in the cache).
     ``prepare=False``: the model as built, without the burial's state (what a run folder's pictures need)."""
     cfg = config or PickupConfig()
     from ..soilbed import BedSpec, cache_dir, load_bed, load_prepared, pour_bed_saying, settle_and_keep

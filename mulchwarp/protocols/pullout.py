@@ -191,7 +191,7 @@ PulloutSetup = ProtocolSetup
 
 
 def build(config: PulloutConfig | None = None, log=print, base_bed=None, prepare: bool = True) -> PulloutSetup:
-    """Pour the base (or take ``base_bed``, a run folder's own :data:`mulchwarp.soilbed.SOIL_BASE_NAME`), bury the strip
+    """Pour the base (or take ``base_bed``, a run folder's own :data:`mulchwarp.runfolder.SOIL_BASE_NAME`), bury the strip
     (both cached), and make the model, solver and spec of the pull. ``prepare=False``: the model as built, without
     the burial's state (what a run folder's pictures need)."""
     cfg = config or PulloutConfig()
