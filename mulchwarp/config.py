@@ -328,6 +328,11 @@ def did_you_mean(key: str, names) -> str:
     return f" (did you mean {' or '.join(repr(k) for k in close)}?)" if close else ""
 
 
+def unknown_keys_text(unknown, names) -> str:
+    """"'a' (did you mean 'b'?), 'c'": each of the ``unknown`` keys, sorted, with what it may have meant among ``names``."""
+    return ", ".join(f"{k!r}{did_you_mean(k, names)}" for k in sorted(unknown))
+
+
 def _resolve_key(key: str, fields: dict):
     if key in fields:
         return key, 1.0

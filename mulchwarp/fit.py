@@ -77,9 +77,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError, require_bool
+from .errors import InputError, require_bool, require_int_range
 from .jsonio import write_json_atomic
-from .sweep import checked_reference, compared_with, config_key, fit_target, linear_fit, load_toml, make_client, run_trial, trial_finished
+from .sweep import (checked_reference, checked_seeds, compared_with, config_key, fit_target, linear_fit, load_toml, make_client,
+                    numeric_keys, run_trial, trial_finished)
 
 #: The fit folder's copy of its spec, written when the fit starts: it marks a fit folder for `mulchwarp inspect`
 #: and `mulchwarp replot`, which rebuild the fit's candidates from it, history.csv and the trial folders.
@@ -115,10 +116,9 @@ def load_fit_spec(path, reference=None) -> FitSpec:
     data = load_toml(path, "fit spec")
     unknown = set(data) - FIT_KEYS
     if unknown:
-        from .config import did_you_mean
+        from .config import unknown_keys_text
 
-        listed = ", ".join(f"{k!r}{did_you_mean(k, FIT_KEYS)}" for k in sorted(unknown))
-        raise InputError(f"{path}: unknown keys {listed}; allowed: {sorted(FIT_KEYS)}")
+        raise InputError(f"{path}: unknown keys {unknown_keys_text(unknown, FIT_KEYS)}; allowed: {sorted(FIT_KEYS)}")
     protocol = get(str(data.get("protocol", ""))).name if "protocol" in data else None
     if protocol is None:
         raise InputError(f"{path}: needs protocol = 'tensile' (or another protocol)")
@@ -164,11 +164,7 @@ def load_fit_spec(path, reference=None) -> FitSpec:
         ref = checked_reference(get(protocol), ref, Path(path).parent if reference is None else None)
     if not targets and ref is None:
         raise InputError(f"{path}: nothing to fit to: give [targets] and/or reference = 'measured.csv'")
-    seeds = data.get("seeds", [])
-    if not (isinstance(seeds, list) and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in seeds)):
-        raise InputError(f"{path}: seeds must be a list of integers >= 0 (each candidate runs once per seed), got {seeds!r}")
-    if len(set(seeds)) != len(seeds):
-        raise InputError(f"{path}: seeds lists a seed twice: {seeds}")
+    seeds = checked_seeds(path, data.get("seeds", []), "integers >= 0 (each candidate runs once per seed)")
     if seeds and ("seed" in params or "seed" in data.get("base", {})):
         raise InputError(f"{path}: seeds sets every candidate's seed; leave seed out of "
                          f"[{'parameters' if 'seed' in params else 'base'}]")  # fmt: skip
@@ -209,9 +205,8 @@ def _optimizer(path, given: dict, names: list, bounds: list, targets: dict, ref)
         raise InputError(f"{path}: unknown optimizer keys {sorted(bad)} for method {method!r}; allowed: {sorted(defaults)}")
     opt = {"method": method, **{k: v for k, v in defaults.items() if v is not None}, **given}
     if method == "differential_evolution":
-        for k, low in (("maxiter", 0), ("popsize", 1), ("seed", 0)):
-            if not (isinstance(opt[k], int) and not isinstance(opt[k], bool) and low <= opt[k] <= (2**32 - 1 if k == "seed" else 1000)):
-                raise InputError(f"{path}: optimizer.{k} must be an integer in [{low}, {2**32 - 1 if k == 'seed' else 1000}], got {opt[k]!r}")
+        for k, low, high in (("maxiter", 0, 1000), ("popsize", 1, 1000), ("seed", 0, 2**32 - 1)):
+            require_int_range(f"{path}: optimizer.{k}", opt[k], low, high)
         if _number(opt["tol"]) is None or opt["tol"] <= 0:
             raise InputError(f"{path}: optimizer.tol must be a finite number > 0, got {opt['tol']!r}")
         m = opt.get("mutation")
@@ -228,9 +223,8 @@ def _optimizer(path, given: dict, names: list, bounds: list, targets: dict, ref)
                              + (" and a reference" if ref is not None else "") + ": use method 'differential_evolution'")  # fmt: skip
         width = bounds[0][1] - bounds[0][0]
         opt.setdefault("xtol", 0.02 * width)
-        for k, low in (("maxiter", 1), ("candidates", 1)):
-            if not (isinstance(opt[k], int) and not isinstance(opt[k], bool) and low <= opt[k] <= 1000):
-                raise InputError(f"{path}: optimizer.{k} must be an integer in [{low}, 1000], got {opt[k]!r}")
+        for k in ("maxiter", "candidates"):
+            require_int_range(f"{path}: optimizer.{k}", opt[k], 1, 1000)
         xtol = opt["xtol"]
         if not (isinstance(xtol, (int, float)) and not isinstance(xtol, bool) and 0.0 < xtol < width):
             raise InputError(f"{path}: optimizer.xtol (in {names[0]}'s unit) must be in (0, {width:g}), the bounds' width; got {xtol!r}")
@@ -263,7 +257,11 @@ def run_candidate_trial(spec: FitSpec, x, seed: int | None, trials_dir: str) -> 
     if summary is None:
         r = run_trial(spec.protocol, config, str(folder), write_usd=spec.write_usd, pictures=spec.write_pictures, reference=spec.reference)
         summary, status = r["summary"] or {}, r["status"]
-    return {**_trial_record(spec, summary, status, seed, folder.name), "reused": reused}
+    record = {**_trial_record(spec, summary, status, seed, folder.name), "reused": reused}
+    missing = sorted(k for k in spec.targets if k not in summary) if summary and status != "failed" else []
+    if missing:  # a target no summary has (a typo): the fit stops at its first run (:func:`check_targets_exist`)
+        record.update(missing=missing, summary_numbers=numeric_keys(summary))
+    return record
 
 
 def _trial_record(spec: FitSpec, summary: dict, status, seed, folder: str) -> dict:
@@ -276,12 +274,7 @@ def _trial_record(spec: FitSpec, summary: dict, status, seed, folder: str) -> di
     if spec.reference is not None and status != "failed":
         comparison = summary.get("reference") if compared_with(summary, spec.reference) else None
         ref = {k: spec.reference_weight * v for k, v in get(spec.protocol).residuals_from_reference(comparison).items()}
-    record = {"seed": seed, "status": status, "values": values, "reference": ref, "folder": folder}
-    missing = sorted(k for k in spec.targets if k not in summary) if summary and status != "failed" else []
-    if missing:  # a target no summary has (a typo): the fit stops at its first run (:func:`check_targets_exist`)
-        record["missing"] = missing
-        record["summary_numbers"] = sorted(k for k, v in summary.items() if _number(v) is not None)
-    return record
+    return {"seed": seed, "status": status, "values": values, "reference": ref, "folder": folder}
 
 
 def check_targets_exist(spec: FitSpec, record: dict) -> None:
@@ -783,10 +776,7 @@ def load_fit_folder(folder) -> tuple:
 
 def _read_trial(spec: FitSpec, folder: Path, seed) -> dict:
     summary = trial_finished(folder) or {}
-    record = _trial_record(spec, summary, summary.get("status", "unfinished"), seed, folder.name)
-    record.pop("missing", None)  # a finished fit's folder is read as it is (its run checked its targets)
-    record.pop("summary_numbers", None)
-    return {**record, "reused": True}
+    return {**_trial_record(spec, summary, summary.get("status", "unfinished"), seed, folder.name), "reused": True}
 
 
 def describe_fit(folder) -> list:

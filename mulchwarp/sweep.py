@@ -55,7 +55,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError, require_bool
+from .errors import InputError, require_bool, require_int_range
 from .jsonio import strict_json, write_json_atomic
 
 log = logging.getLogger(__name__)
@@ -126,10 +126,9 @@ def load_sweep_spec(path) -> SweepSpec:
     data = load_toml(path, "sweep spec")
     unknown = set(data) - SPEC_KEYS
     if unknown:
-        from .config import did_you_mean
+        from .config import unknown_keys_text
 
-        listed = ", ".join(f"{k!r}{did_you_mean(k, SPEC_KEYS)}" for k in sorted(unknown))
-        raise InputError(f"{path}: unknown keys {listed}; allowed: {sorted(SPEC_KEYS)}")
+        raise InputError(f"{path}: unknown keys {unknown_keys_text(unknown, SPEC_KEYS)}; allowed: {sorted(SPEC_KEYS)}")
     if "protocol" not in data:
         raise InputError(f"{path}: needs protocol = one of the protocols ('tensile', 'tear', ...)")
     protocol = get(str(data["protocol"])).name
@@ -147,15 +146,13 @@ def load_sweep_spec(path) -> SweepSpec:
     if sample:
         bad = set(sample) - SAMPLE_KEYS
         if bad:
-            from .config import did_you_mean
+            from .config import unknown_keys_text
 
-            listed = ", ".join(f"{k!r}{did_you_mean(k, SAMPLE_KEYS)}" for k in sorted(bad))
-            raise InputError(f"{path}: unknown sample keys {listed}; allowed: method, count, seed, ranges")
+            raise InputError(f"{path}: unknown sample keys {unknown_keys_text(bad, SAMPLE_KEYS)}; allowed: method, count, seed, ranges")
         if sample.get("method", "lhs") not in ("lhs", "random"):
             raise InputError(f"{path}: sample.method must be 'lhs' or 'random', got {sample.get('method')!r}")
         count = sample.get("count")
-        if not isinstance(count, int) or isinstance(count, bool) or not 1 <= count <= MAX_TRIALS:
-            raise InputError(f"{path}: sample.count must be an integer in [1, {MAX_TRIALS}], got {count!r}")
+        require_int_range(f"{path}: sample.count", count, 1, MAX_TRIALS)
         seed = sample.get("seed", 0)
         if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
             raise InputError(f"{path}: sample.seed must be an integer >= 0, got {seed!r}")
@@ -165,12 +162,7 @@ def load_sweep_spec(path) -> SweepSpec:
         for k, r in ranges.items():
             if not (isinstance(r, list) and len(r) == 2 and all(isinstance(x, (int, float)) for x in r) and r[0] < r[1]):
                 raise InputError(f"{path}: sample.ranges.{k} must be [low, high] with low < high, got {r!r}")
-    seeds = data.get("seeds", [])
-    if not isinstance(seeds, list) or any(not isinstance(s, int) or isinstance(s, bool) or s < 0 for s in seeds):
-        raise InputError(f"{path}: seeds must be a list of non-negative integers, got {seeds!r}")
-    if len(set(seeds)) != len(seeds):
-        raise InputError(f"{path}: seeds lists a seed twice: {seeds}")
-    seeds = tuple(seeds)
+    seeds = checked_seeds(path, data.get("seeds", []))
     responses = data.get("responses", list(DEFAULT_RESPONSES.get(protocol, ())))
     if not isinstance(responses, list) or any(not isinstance(r, str) for r in responses):
         raise InputError(f"{path}: responses must be a list of summary keys, e.g. [\"peak_force_N\"], got {responses!r}")
@@ -192,6 +184,21 @@ def load_sweep_spec(path) -> SweepSpec:
                      str(path), tuple(dict(c) for c in cases), require_bool("pictures", data.get("pictures", True), path), reference)  # fmt: skip
     expand_trials(spec)  # validates every trial's config
     return spec
+
+
+def checked_seeds(path, seeds, what: str = "non-negative integers") -> tuple:
+    """A spec's ``seeds``: a list of distinct integers >= 0 (``what`` says so in the error), as a tuple."""
+    if not isinstance(seeds, list) or any(not isinstance(s, int) or isinstance(s, bool) or s < 0 for s in seeds):
+        raise InputError(f"{path}: seeds must be a list of {what}, got {seeds!r}")
+    if len(set(seeds)) != len(seeds):
+        raise InputError(f"{path}: seeds lists a seed twice: {seeds}")
+    return tuple(seeds)
+
+
+def numeric_keys(summary: dict) -> list:
+    """The keys of a summary whose values are finite numbers (not true / false), sorted: what a response or a fit's
+    target can name."""
+    return sorted(k for k, v in summary.items() if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v))
 
 
 def _samples(sample: dict) -> list:
@@ -458,7 +465,7 @@ def _warn_missing_responses(spec: SweepSpec, summary: dict, folder: str) -> None
 
     missing = [k for k in spec.responses if k not in summary]
     if missing:
-        numbers = sorted(k for k, v in summary.items() if isinstance(v, (int, float)) and not isinstance(v, bool))
+        numbers = numeric_keys(summary)
         named = ", ".join(f"{k!r}{did_you_mean(k, numbers)}" for k in missing)
         print(f"sweep: warning: responses {named} are not in the summary.json of {folder} (the first trial to finish), so "
               f"sweep.png and statistics.json leave them out; its numeric keys: {', '.join(numbers)}", file=sys.stderr, flush=True)
