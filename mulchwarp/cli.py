@@ -146,9 +146,8 @@ def protocol_main(command: str, args) -> int:
 
 def _cache(args) -> int:
     from . import scenecache
-    from .soilbed import cache_dir
 
-    folder = cache_dir()
+    folder = scenecache.cache_dir()
     found = scenecache.entries(folder)
     if args.clear and args.unused_days is not None:
         raise InputError("--clear removes every prepared scene: give it or --unused-days N, not both")
@@ -250,7 +249,9 @@ def _describe(path) -> str:
 
     if Path(path).is_dir() and is_fit_folder(path):  # a fit folder
         return "\n".join(describe_fit(path))
-    folder = describe_folder(path) if Path(path).is_dir() else []  # what the run's own files say, USD or not
+    from .protocols import headlines
+
+    folder = describe_folder(path, headlines()) if Path(path).is_dir() else []  # what the run's own files say, USD or not
     try:
         text = describe_run(path)
     except FileNotFoundError as exc:

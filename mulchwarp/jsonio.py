@@ -57,6 +57,11 @@ def atomic_write_bytes(path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
+def is_number(v) -> bool:
+    """An int or float, not a bool (a summary value a mean or a plot can take)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
 def read_npz(path, what: str, fmt: str, kind: str, arrays: bool = True) -> tuple:
     """(metadata, {name: array}) of an .npz file of ours with a JSON ``meta`` entry in format ``fmt``;
     InputError naming ``what`` ("checkpoint file", "soil bed file") when it is missing, unreadable (not a mulchwarp ``kind``)

@@ -169,7 +169,7 @@ def inert_bonds(model) -> np.ndarray:
 
 class _Half:
     def __init__(self, solver, owned: np.ndarray, dist: np.ndarray, halo_hops: int, active: np.ndarray):
-        from .solver import Solver
+        from .model import State
 
         model = solver.model
         self.nodes = np.flatnonzero(dist <= halo_hops)  # sorted: the global order
@@ -179,10 +179,9 @@ class _Half:
         self.bonds = np.flatnonzero(inside[bn[:, 0]] & inside[bn[:, 1]] & active)
         self.owned_nodes = owned  # global indices (sorted)
         self.model = _PartModel(model, self.nodes, self.bonds)
-        self.solver = Solver(self.model, damping=solver.damping, graph_steps=halo_hops, max_speed_m_s=solver.max_speed_m_s,
-                             enforce_stable_dt=False, force_terms=solver.force_terms)  # fmt: skip
-        from .model import State
-
+        # the half steps with a solver of the whole's own kind (this module is the solver's helper; it imports none)
+        self.solver = type(solver)(self.model, damping=solver.damping, graph_steps=halo_hops, max_speed_m_s=solver.max_speed_m_s,
+                                   enforce_stable_dt=False, force_terms=solver.force_terms)  # fmt: skip
         self.state = State(self.model)
         self.control = _PartControl(self.nodes.size, model.device)
         self.local = np.full(model.node_count, -1, dtype=np.int64)

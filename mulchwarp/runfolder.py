@@ -133,11 +133,14 @@ def read_curve(run_dir) -> tuple:
     return columns, np.array(rows, dtype=np.float64).reshape(-1, len(columns))
 
 
-def describe_folder(run_dir, headline: dict | None = None) -> list:
+def describe_folder(run_dir, headlines: dict) -> list:
     """Lines that say what a run folder holds from its own files, with or without a USD: the protocol, how the run ended
-    (status and message), the protocol's headline results from summary.json (``headline``: protocol -> keys; default
-    the sweep tool's responses), the cost, and curve.csv's rows. Empty when ``run_dir`` has none of those files."""
+    (status and message), the protocol's headline results from summary.json (``headlines``: protocol name -> its
+    summary keys, :attr:`mulchwarp.protocols.Protocol.headline`), the cost, and curve.csv's rows. Empty when ``run_dir``
+    has none of those files."""
     import json
+
+    from .jsonio import is_number
 
     run_dir = Path(run_dir)
     lines = []
@@ -155,9 +158,7 @@ def describe_folder(run_dir, headline: dict | None = None) -> list:
         summary = None
     if isinstance(summary, dict):
         lines.append(f"ended: {summary.get('status', '?')} ({summary.get('message', '')})")
-        from .sweep import DEFAULT_RESPONSES, is_number
-
-        keys = (DEFAULT_RESPONSES if headline is None else headline).get(protocol, ())
+        keys = headlines.get(protocol, ())
         values = [f"{k} {summary[k]:.6g}" for k in keys if is_number(summary.get(k))]
         if values:
             lines.append("results: " + ", ".join(values))

@@ -35,6 +35,11 @@ _SCENE = re.compile(r"^(?P<kind>[a-z_]+?)_(?P<key>[0-9a-f]+)\.npz$")
 _UNFINISHED = re.compile(r"^\.(?P<name>.+)\.\d+\.tmp$")  # mulchwarp.jsonio.atomic_write_bytes' temporary files
 
 
+def cache_dir() -> Path:
+    """Where prepared scenes are kept: ``MULCHWARP_CACHE_DIR``, default ``~/.cache/mulchwarp``."""
+    return Path(os.environ.get("MULCHWARP_CACHE_DIR", Path.home() / ".cache" / "mulchwarp"))
+
+
 @dataclasses.dataclass(frozen=True)
 class Entry:
     path: Path
@@ -57,9 +62,7 @@ def _ours(name: str) -> str | None:
 
 
 def entries(folder=None) -> list[Entry]:
-    """mulchwarp's files in the cache folder (default :func:`mulchwarp.soilbed.cache_dir`), oldest use first."""
-    from .soilbed import cache_dir
-
+    """mulchwarp's files in the cache folder (default :func:`cache_dir`), oldest use first."""
     folder = Path(folder) if folder is not None else cache_dir()
     if not folder.is_dir():
         return []
@@ -76,8 +79,6 @@ def entries(folder=None) -> list[Entry]:
 def mark_used(path) -> None:
     """Set the modification time of ``path`` to now where it is a file of mulchwarp's in the cache folder (a read of a
     prepared scene: ``--unused-days`` counts from it); anything else, or a folder that cannot be written, is left."""
-    from .soilbed import cache_dir
-
     path = Path(path)
     try:
         if _ours(path.name) is not None and path.resolve().parent == cache_dir().resolve():

@@ -130,9 +130,9 @@ def damping_from_restitution(restitution: float) -> float:
         return 0.0
     # the solve takes ~1.6 s: its result is kept in the cache folder, keyed by e and by the solving code (same bits)
     from .jsonio import write_json_atomic
-    from .soilbed import cache_dir
+    from .scenecache import DAMPING_FILE, cache_dir
 
-    path = cache_dir() / "restitution_damping.json"
+    path = cache_dir() / DAMPING_FILE
     code = _damping_code_hash()
     if code is None:  # no source to key the cache by (a frozen install): solve every time
         return _solve_damping(e)

@@ -389,13 +389,6 @@ def pour_bed_saying(spec: BedSpec, what: str, log=print, device=None, threads: i
 # -- prepared scenes (a bed with a film or a tube in it, settled once and cached) -------------------------
 
 
-def cache_dir() -> Path:
-    """Where prepared scenes are kept: ``MULCHWARP_CACHE_DIR``, default ``~/.cache/mulchwarp``."""
-    import os
-
-    return Path(os.environ.get("MULCHWARP_CACHE_DIR", Path.home() / ".cache" / "mulchwarp"))
-
-
 def scene_key(cfg, skip: set) -> str:
     """A hash of ``cfg``'s fields (but ``skip``) and of :func:`mulchwarp.resume.code_fingerprint`: the whole source of
     mulchwarp and its kernels, the packages whose versions a run's bits follow, and the CPU. A prepared scene is made

@@ -56,17 +56,10 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError, require_bool, require_int_range
-from .jsonio import strict_json, write_json_atomic
+from .jsonio import is_number, strict_json, write_json_atomic
 
 log = logging.getLogger(__name__)
 
-DEFAULT_RESPONSES = {
-    "tensile": ["elongation_at_separation", "peak_force_N", "initial_stiffness_N_per_m", "tensile_strength_MPa"],
-    "tear": ["mean_tear_force_N", "peak_tear_force_N", "tear_elongation"],
-    "pickup": ["lifted_fraction", "fragments", "broken_bonds", "mean_draft_N", "peak_draft_N", "soil_particles_moved"],
-    "pullout": ["peak_force_N", "peak_over_theory"],
-    "repose": ["angle_deg", "heap_height_m", "mean_grain_radius_from_axis_m"],
-}
 #: What a seed sweep's statistics.json always summarizes where a summary has it, besides the spec's responses.
 SEED_STATISTICS_KEYS = ("elongation_at_separation", "peak_force_N", "mean_tear_force_N", "tensile_strength_MPa")
 #: A trial's statuses that mean it ran to its end (its stop rule, or the protocol's end): it counts in the plots and statistics.
@@ -163,7 +156,7 @@ def load_sweep_spec(path) -> SweepSpec:
             if not (isinstance(r, list) and len(r) == 2 and all(isinstance(x, (int, float)) for x in r) and r[0] < r[1]):
                 raise InputError(f"{path}: sample.ranges.{k} must be [low, high] with low < high, got {r!r}")
     seeds = checked_seeds(path, data.get("seeds", []))
-    responses = data.get("responses", list(DEFAULT_RESPONSES.get(protocol, ())))
+    responses = data.get("responses", list(get(protocol).headline))
     if not isinstance(responses, list) or any(not isinstance(r, str) for r in responses):
         raise InputError(f"{path}: responses must be a list of summary keys, e.g. [\"peak_force_N\"], got {responses!r}")
     responses = tuple(responses)
@@ -501,7 +494,9 @@ def replot_sweep(folder) -> tuple:
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise InputError(f"{folder} is not a readable sweep folder (sweep.json: {exc})") from None
     cases = _sweep_cases(meta)
-    responses = meta.get("responses") or DEFAULT_RESPONSES.get(protocol, [])  # sweep.json has them since round 2 session 26
+    from .protocols import get
+
+    responses = meta.get("responses") or get(protocol).headline  # sweep.json has them since round 2 session 26
     spec = SweepSpec(protocol, meta.get("base", {}), meta.get("grid", {}), meta.get("sample", {}), tuple(meta.get("seeds", [])),
                      False, tuple(responses), source=str(folder / "sweep.json"), cases=tuple(cases), reference=meta.get("reference"))  # fmt: skip
     results = _finished_results(folder, trials, meta.get("reference"))
@@ -636,11 +631,6 @@ def sweep_series(ok: list, results: dict, par: str, resp: str, varied: list, mos
 
 def _over_seeds(ok: list) -> str:
     return f"; mean +- sd over {len({str(t.params.get('seed')) for t in ok})} seeds (dots: each seed's trial)"
-
-
-def is_number(v) -> bool:
-    """An int or float, not a bool (a summary value a mean or a plot can take)."""
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
 def linear_fit(xs: list, ys: list) -> dict:

@@ -170,6 +170,63 @@ def test_no_law_dispatch_outside_the_laws_package():
     assert not offenders
 
 
+def _package_imports() -> dict:
+    """{module: the mulchwarp modules it imports}, read from the source (imports inside functions too), mulchwarp.kernels
+    and the top package's face (``from . import __version__``) left out."""
+    files = {p: p.relative_to(ROOT).with_suffix("") for p in (ROOT / "mulchwarp").rglob("*.py") if "kernels" not in p.parts}
+    modules = {".".join(r.parts[:-1] if r.name == "__init__" else r.parts): p for p, r in files.items()}
+    graph = {}
+    for name, path in modules.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        found = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                base = package.split(".")[: len(package.split(".")) - (node.level - 1)] if node.level else []
+                target = ".".join(base + ([node.module] if node.module else []))
+                for alias in node.names:  # `from . import partition` names a module; `from .x import y` a name in x
+                    found.add(f"{target}.{alias.name}" if f"{target}.{alias.name}" in modules else target)
+            elif isinstance(node, ast.Import):
+                found.update(a.name for a in node.names)
+        graph[name] = {m for m in found if m in modules and m not in (name, "mulchwarp")}
+    return graph
+
+
+def test_the_package_imports_in_no_circle():
+    """No two of mulchwarp's modules import each other, directly or round a loop, not even inside a function: each
+    stands above what it uses (the solver above its thread steppers, the sweep above the run folders, the soil below
+    the cache folder's owner)."""
+    graph = _package_imports()
+    assert "mulchwarp.model" in graph["mulchwarp.partition"] and "mulchwarp.partition" in graph["mulchwarp.solver"]  # in functions
+    assert "mulchwarp.protocols" in graph["mulchwarp.sweep"] and "mulchwarp.errors" in graph["mulchwarp.laws.cohesive"]
+    index, low, stack, on, circles = {}, {}, [], set(), []
+
+    def visit(v):  # Tarjan's strongly connected components
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            part = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                part.append(w)
+                if w == v:
+                    break
+            if len(part) > 1:
+                circles.append(sorted(part))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    assert not circles, circles
+
+
 def test_protocols_come_from_the_registry_with_their_flags():
     from mulchwarp.cli import build_parser
 

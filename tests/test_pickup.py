@@ -58,7 +58,7 @@ def test_preview_run_folder_and_mass_bookkeeping(depth_runs):
     assert summary["status"] == "max_elongation" and summary["message"].startswith("the tool's pass over"), summary["message"]
     # the preparation keeps the bin and the run's burial; the heavy-film twin it settled on has served and is gone
     from mulchwarp.scenecache import entries
-    from mulchwarp.soilbed import cache_dir
+    from mulchwarp.scenecache import cache_dir
 
     kinds = {e.kind for e in entries(cache_dir())}
     assert {"pickup", "pickup_base"} <= kinds and "pickup_twin" not in kinds

@@ -151,6 +151,9 @@ def test_puncture_scene_runs_replots_and_inspects(tmp_path):
         (tmp_path / "p" / name).unlink()
     assert _run(["-m", "mulchwarp", "replot", "--animate", str(tmp_path / "p")], tmp_path).returncode == 0
     assert all((tmp_path / "p" / name).is_file() for name in ("side.png", "membrane.png", "animation.gif"))
+    summary = json.loads((tmp_path / "p" / "summary.json").read_text())
+    shown = _run(["-m", "mulchwarp", "inspect", str(tmp_path / "p")], tmp_path)  # its headline: ASTM F1306's results
+    assert shown.returncode == 0 and f"results: max_force_N {summary['max_force_N']:.6g}, displacement_at_max_force_m " in shown.stdout, shown.stdout
     from mulchwarp.usd import read_run_usd
 
     run = read_run_usd(tmp_path / "p")  # the probe's poses come back from the USD: it moves down

@@ -89,9 +89,11 @@ def test_rolling_resistance_and_friction_steepen_the_heap(tmp_path, caplog):
     measured = np.interp(rc[both], r_mm * 1e-3, np.maximum(9.0 - r_mm * math.tan(math.radians(MEASURED_DEG)), 0.0) * 1e-3)
     assert ref["rms_height_difference_m"] == pytest.approx(float(np.sqrt(np.mean((top[both] - measured) ** 2))), rel=1e-9)
     assert on_disk["reference"]["angle_deg"] == ref["angle_deg"] and "measured profile heap.csv: 28.0 deg" in repose.format_summary(high)
+    from mulchwarp.protocols import headlines
     from mulchwarp.runfolder import describe_folder
 
-    inspected = describe_folder(tmp_path / "high")  # inspect's lines: the comparison, as summary.json has it
+    inspected = describe_folder(tmp_path / "high", headlines())  # inspect's lines: the comparison, as summary.json has it
+    assert f"results: angle_deg {high['angle_deg']:.6g}, " in "\n".join(inspected), inspected
     assert f"reference: heap.csv: angle_difference_deg {ref['angle_difference_deg']:.4g}, " in "\n".join(inspected), inspected
     header = (tmp_path / "high" / "curve.csv").read_text().splitlines()[0].split(",")
     film_columns = {"tube_force_z_N", "tube_contacts", "max_penetration_m", "soil_film_force_z_N", "soil_film_overlap_ratio",

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -420,6 +421,22 @@ def test_seed_statistics_cover_the_specs_responses_per_group_of_the_other_parame
     assert "aged" not in a  # a flag is not a number to average
     one = seed_statistics([t for t in trials if t.params["dt_s"] == 1e-6], results, ("mean_draft_N",))
     assert "groups" not in one and one["trials"] == 3 and one["mean_draft_N"]["mean"] == pytest.approx(0.22)
+
+
+def test_a_spec_without_responses_takes_its_protocols_headline_and_every_protocol_has_one(tmp_path):
+    import inspect as pyinspect
+
+    from mulchwarp import protocol as protocol_module
+    from mulchwarp.protocols import PROTOCOLS
+
+    for name, p in PROTOCOLS.items():
+        spec_path = tmp_path / f"{name}.toml"
+        spec_path.write_text(f'protocol = "{name}"\n[grid]\nseed = [0, 1]\n')
+        assert load_sweep_spec(spec_path).responses == p.headline and p.headline, name
+        # each key is one its summary writes (a misspelt one would leave inspect's line and the sweep's plot empty)
+        module = re.sub(r"headline=\([^)]*\)", "", pyinspect.getsource(pyinspect.getmodule(p.summarize)))  # not the list itself
+        source = module + pyinspect.getsource(protocol_module)
+        assert all(f'"{k}"' in source for k in p.headline), (name, [k for k in p.headline if f'"{k}"' not in source])
 
 
 SCENES = Path(__file__).parents[1] / "scenes"

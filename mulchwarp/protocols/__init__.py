@@ -43,6 +43,8 @@ class Protocol:
         summarize: (setup, result, resolved, reference, out) -> summary dict.
         write_pictures: (setup, result, summary, out) -> None.
         format_summary: summary -> a few lines for the terminal.
+        headline: summary.json's headline numbers: what ``mulchwarp inspect`` shows of a run folder, and a sweep's
+            ``responses`` when its spec names none.
         animation_view: the view of ``--animate``'s GIF: "top" (x-y), "side" (x-z) or "front" (y-z).
         read_reference: path -> the measured reference ``--reference`` gives (checked before the run; ``summarize``
             and ``write_pictures`` compare with it); None: a force-displacement curve
@@ -61,6 +63,7 @@ class Protocol:
     summarize: Callable
     write_pictures: Callable
     format_summary: Callable
+    headline: tuple[str, ...] = ()
     animation_view: str = "top"
     read_reference: Callable | None = None
     reference_help: str = "measured curve (displacement_m or displacement_mm, force_N) to overlay"
@@ -127,6 +130,11 @@ def get(name: str) -> Protocol:
     if name not in PROTOCOLS:
         raise InputError(f"unknown protocol {name!r}; known: {list(PROTOCOLS)}")
     return PROTOCOLS[name]
+
+
+def headlines() -> dict:
+    """{name: :attr:`Protocol.headline`} of every protocol (what :func:`mulchwarp.runfolder.describe_folder` shows)."""
+    return {name: p.headline for name, p in PROTOCOLS.items()}
 
 
 def protocol_of_run(resolved: dict) -> Protocol:

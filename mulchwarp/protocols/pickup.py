@@ -424,7 +424,8 @@ def build(config: PickupConfig | None = None, log=print, base_bed=None, prepare:
     :data:`mulchwarp.runfolder.SOIL_BASE_NAME`), the film laid and its edges buried, then relaxed (both kept in the cache).
     ``prepare=False``: the model as built, without the burial's state (what a run folder's pictures need)."""
     cfg = config or PickupConfig()
-    from ..soilbed import BedSpec, cache_dir, load_bed, load_prepared, pour_bed_saying, settle_and_keep
+    from ..scenecache import cache_dir
+    from ..soilbed import BedSpec, load_bed, load_prepared, pour_bed_saying, settle_and_keep
     from ..solver import Solver
 
     g = cfg.geometry()
@@ -744,6 +745,7 @@ PROTOCOL = register(
         summarize=summarize,
         write_pictures=write_pictures,
         format_summary=format_summary,
+        headline=("lifted_fraction", "fragments", "broken_bonds", "mean_draft_N", "peak_draft_N", "soil_particles_moved"),
         animation_view="side",
         reference_help="measured draft against the tool's travel (displacement_m or displacement_mm, force_N) to overlay on "
         "curve.png and compare (peak, rms difference)",

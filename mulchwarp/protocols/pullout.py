@@ -158,7 +158,8 @@ def prepared_state(cfg: PulloutConfig, model, solver, base_bed, log=print):
 
     Returns (state, control, info) with the clock at 0.
     """
-    from ..soilbed import BedSpec, cache_dir, load_prepared, settle_and_keep
+    from ..scenecache import cache_dir
+    from ..soilbed import BedSpec, load_prepared, settle_and_keep
 
     path = cache_dir() / f"pullout_{cfg.prep_key()}.npz"
     kept = load_prepared(path, model)
@@ -198,7 +199,8 @@ def build(config: PulloutConfig | None = None, log=print, base_bed=None, prepare
     from ..solver import Solver
     from ..forces import BondForces
 
-    from ..soilbed import cache_dir, load_bed
+    from ..scenecache import cache_dir
+    from ..soilbed import load_bed
 
     bed_path = cache_dir() / f"pullout_base_{cfg.prep_key()}.npz"
     if base_bed is not None:
@@ -363,6 +365,7 @@ PROTOCOL = register(
         summarize=summarize,
         write_pictures=write_pictures,
         format_summary=format_summary,
+        headline=("peak_force_N", "peak_over_theory"),
         animation_view="side",
     )
 )

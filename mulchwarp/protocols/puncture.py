@@ -341,6 +341,7 @@ PROTOCOL = register(
         summarize=summarize,
         write_pictures=write_pictures,
         format_summary=format_summary,
+        headline=("max_force_N", "displacement_at_max_force_m", "energy_to_perforation_J"),
         animation_view="side",
     )
 )

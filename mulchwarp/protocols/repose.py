@@ -181,7 +181,8 @@ def build(config: ReposeConfig | None = None, log=print, prepare: bool = True) -
 
 def _settled_fill(cfg, model, solver, dt, log=print):
     """The fill settled in the standing tube (clock reset to 0), cached under a hash of the inputs."""
-    from ..soilbed import BedSpec, cache_dir, load_prepared, scene_key, settle_and_keep
+    from ..scenecache import cache_dir
+    from ..soilbed import BedSpec, load_prepared, scene_key, settle_and_keep
 
     skip = {"lift_speed_m_s", "frames", "usd_every", "usd_soil_every", "usd_display_width_m", "speedup", "settle_time_s"}
     path = cache_dir() / f"repose_{scene_key(cfg, skip)}.npz"
@@ -474,6 +475,7 @@ PROTOCOL = register(
         summarize=summarize,
         write_pictures=write_pictures,
         format_summary=format_summary,
+        headline=("angle_deg", "heap_height_m", "mean_grain_radius_from_axis_m"),
         animation_view="side",
         read_reference=read_heap_profile,
         reference_residuals=heap_residuals,

@@ -249,6 +249,7 @@ PROTOCOL = register(
         summarize=summarize,
         write_pictures=write_pictures,
         format_summary=format_summary,
+        headline=("mean_tear_force_N", "peak_tear_force_N", "tear_elongation"),
     )
 )
 run = PROTOCOL.run

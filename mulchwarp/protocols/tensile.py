@@ -313,6 +313,7 @@ PROTOCOL = register(
         summarize=summarize,
         write_pictures=write_pictures,
         format_summary=format_summary,
+        headline=("elongation_at_separation", "peak_force_N", "initial_stiffness_N_per_m", "tensile_strength_MPa"),
     )
 )
 run = PROTOCOL.run
