@@ -561,6 +561,9 @@ def plot_sweep(out: Path, spec: SweepSpec, trials: list, results: dict) -> None:
             if seeds:  # each seed's trial as a dot on its case's bar
                 for i, (_, _, vals) in enumerate(stats):
                     ax.plot(vals, [i] * len(vals), "o", ms=3, color="k", alpha=0.5)
+            limit = contact_limit(ok, results, resp)
+            if limit is not None:
+                ax.axvline(limit, color="tab:red", ls="--", lw=1)
             ax.set_yticks(range(len(bars)), labels, fontsize=7)
             ax.set_xlabel(resp, fontsize=8)
             ax.tick_params(axis="x", labelsize=7)
@@ -588,7 +591,10 @@ def plot_sweep(out: Path, spec: SweepSpec, trials: list, results: dict) -> None:
                         line = ax.errorbar(xs, ys, yerr=sds, fmt="o-" if label else "o", ms=4, lw=1, capsize=3,
                                            label=label or None)  # fmt: skip
                         ax.plot(*zip(*pts), ".", ms=3, alpha=0.45, color=line[0].get_color())
-                if any(series) and i == 0:  # a line per value of the other varied parameters, labelled once per column
+                limit = contact_limit(ok, results, resp)
+                if limit is not None:
+                    ax.axhline(limit, color="tab:red", ls="--", lw=1, label="contact check's limit" if j == 0 else None)
+                if (any(series) and i == 0) or (limit is not None and j == 0):  # the series labelled once per column
                     ax.legend(fontsize=7)
                 ax.set_xlabel(par, fontsize=8)
                 ax.set_ylabel(resp, fontsize=8)
@@ -611,6 +617,20 @@ def plot_sweep(out: Path, spec: SweepSpec, trials: list, results: dict) -> None:
                          f"+- {100 * e.get('std', float('nan')):.1f} %", fontsize=9)  # fmt: skip
             _save(fig, out / "break_positions.png")
             plt.close(fig)
+
+
+def contact_limit(ok: list, results: dict, resp: str) -> float | None:
+    """The contact check's limit (:func:`mulchwarp.protocol.contact_check`) where ``resp`` is one of the overlap ratios it
+    judges as they stand (``max_soil_film_overlap_ratio``, ``max_soil_body_overlap_ratio``; not ``max_penetration_m``, which
+    it divides by the node radius), for a dashed line on its panel: a trial above it did not hold the contact. None for
+    any other response."""
+    for t in ok:
+        summary = results[t.key]["summary"]
+        check = summary.get("contact_check")
+        ratios = check.get("ratios", {}) if isinstance(check, dict) else {}
+        if resp in ratios and ratios[resp] == summary.get(resp) and is_number(check.get("limit_ratio")):
+            return float(check["limit_ratio"])
+    return None
 
 
 def sweep_series(ok: list, results: dict, par: str, resp: str, varied: list, most: int = 8) -> dict:

@@ -439,6 +439,32 @@ def test_a_spec_without_responses_takes_its_protocols_headline_and_every_protoco
         assert all(f'"{k}"' in source for k in p.headline), (name, [k for k in p.headline if f'"{k}"' not in source])
 
 
+def test_the_contact_checks_limit_is_drawn_on_the_overlap_ratios_panels_only(tmp_path):
+    from mulchwarp.protocol import contact_check
+    from mulchwarp.sweep import Trial, contact_limit, plot_sweep
+
+    trials, results = [], {}
+    for i, overlap in enumerate((0.04, 0.14)):  # the second trial did not hold the contact
+        t = Trial({"film_rolling_friction": 0.1 * i}, {}, f"k{i}")
+        summary = {"peak_force_N": 0.07 + 0.01 * i, "max_soil_film_overlap_ratio": overlap, "max_penetration_m": 2e-6}
+        summary["contact_check"] = contact_check(summary, node_radius_m=1e-5, limit=0.12)
+        trials.append(t)
+        results[t.key] = {"status": "max_elongation", "summary": summary}
+    assert results["k1"]["summary"]["contact_check"]["held"] is False
+    assert contact_limit(trials, results, "max_soil_film_overlap_ratio") == 0.12  # the check's own limit
+    assert contact_limit(trials, results, "max_penetration_m") is None  # judged as a ratio of the node radius: not its units
+    assert contact_limit(trials, results, "peak_force_N") is None and contact_limit(trials, results, "absent_key") is None
+    spec = load_sweep_spec(_spec(tmp_path, "pullout", ["max_soil_film_overlap_ratio", "max_penetration_m", "peak_force_N"]))
+    plot_sweep(tmp_path, spec, trials, results)
+    assert (tmp_path / "sweep.png").stat().st_size > 0
+
+
+def _spec(tmp_path, protocol, responses):
+    path = tmp_path / "s.toml"
+    path.write_text(f'protocol = "{protocol}"\nresponses = {json.dumps(responses)}\n[grid]\nfilm_rolling_friction = [0.0, 0.1]\n')
+    return path
+
+
 SCENES = Path(__file__).parents[1] / "scenes"
 
 
