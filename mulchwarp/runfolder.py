@@ -162,6 +162,14 @@ def describe_folder(run_dir, headlines: dict) -> list:
         values = [f"{k} {summary[k]:.6g}" for k in keys if is_number(summary.get(k))]
         if values:
             lines.append("results: " + ", ".join(values))
+        check = summary.get("contact_check")
+        if isinstance(check, dict) and isinstance(check.get("ratios"), dict):  # nothing passed through anything?
+            if check.get("held"):
+                worst = max((v for v in check["ratios"].values() if is_number(v)), default=0.0)
+                lines.append(f"contact check: held (the largest overlap {100 * worst:.3g} % of a radius; limit "
+                             f"{100 * float(check.get('limit_ratio', 0.0)):.3g} %)")  # fmt: skip
+            else:
+                lines.extend(f"contact check: {w}" for w in check.get("warnings", ["did not hold"]))
         ref = summary.get("reference")
         if isinstance(ref, dict) and ref.get("file"):  # --reference: the run minus the measurement, as summary.json has it
             diffs = [f"{k} {v:.4g}" for k, v in ref.items() if ("_difference" in k or k.startswith("rms_")) and is_number(v)]

@@ -532,11 +532,30 @@ def describe_sweep(folder) -> list:
             statuses = [r.get("status", "?") for r in csv.DictReader(fh)]
         counts = {k: statuses.count(k) for k in dict.fromkeys(statuses)}
         lines.append("trials: " + ", ".join(f"{n} {k}" for k, n in counts.items()))
+        lines.extend(_contact_lines(folder, meta))
     except OSError:
         lines.append("trials: no results.csv yet")
     made = [n for n in ("results.csv", "sweep.png", "statistics.json", "break_positions.png") if (folder / n).exists()]
     lines.append("files: " + ", ".join(made) + "; each trial-<hash>/ is a run folder (inspect it)")
     return lines
+
+
+def _contact_lines(folder: Path, meta: dict) -> list:
+    """inspect's line on the finished trials' contact checks (:func:`mulchwarp.protocol.contact_check`): the trials in
+    which something passed through something by more than its limit, or that all held; none where no trial has one."""
+    checked, failed = 0, []
+    for name in (Trial(t.get("params", {}), t.get("config", {}), str(t.get("key"))).folder for t in meta.get("trials", [])):
+        check = (trial_finished(folder / name) or {}).get("contact_check")
+        if isinstance(check, dict):
+            checked += 1
+            if not check.get("held", True):
+                failed.append(name)
+    if not checked:
+        return []
+    if not failed:
+        return [f"contact check: held in all {checked} finished trials"]
+    return [f"contact check: did not hold in {len(failed)} of {checked} finished trials: {', '.join(failed)} (their summary.json "
+            "says what passed through; sweep.png marks the limit)"]
 
 
 def plot_sweep(out: Path, spec: SweepSpec, trials: list, results: dict) -> None:

@@ -58,6 +58,9 @@ def test_pullout_writes_a_run_folder_that_replot_inspect_and_export_read(shallow
     for args in (["replot", str(out)], ["inspect", str(out)], ["export", str(out), "--format", "vtk"]):
         r = subprocess.run([sys.executable, "-m", "mulchwarp", *args], capture_output=True, text=True, cwd=tmp_path, env=env)
         assert r.returncode == 0, r.stderr
+        if args[0] == "inspect":  # nothing passed through: inspect says so, with the largest overlap the summary has
+            worst = max(summary["contact_check"]["ratios"].values())
+            assert summary["contact_check"]["held"] and f"contact check: held (the largest overlap {100 * worst:.3g} % of a radius" in r.stdout, r.stdout
     assert (out / "curve.png").is_file()
     assert sorted((out / "vtk").glob("soil_*.vtu"))
 

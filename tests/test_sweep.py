@@ -459,6 +459,33 @@ def test_the_contact_checks_limit_is_drawn_on_the_overlap_ratios_panels_only(tmp
     assert (tmp_path / "sweep.png").stat().st_size > 0
 
 
+def test_inspect_names_the_runs_and_trials_whose_contact_did_not_hold(tmp_path, capsys):
+    from mulchwarp.protocol import contact_check
+    from mulchwarp.protocols import headlines
+    from mulchwarp.runfolder import describe_folder
+    from mulchwarp.sweep import Trial
+
+    sweep = tmp_path / "sweep"
+    trials = [Trial({"film_rolling_friction": m}, {"film_rolling_friction": m}, f"{i:012x}") for i, m in enumerate((0.0, 0.1, 0.3))]
+    for t, overlap in zip(trials, (0.04, 0.142, 0.06)):
+        summary = {"status": "max_elongation", "postprocessing": "done", "max_soil_film_overlap_ratio": overlap}
+        summary["contact_check"] = contact_check(summary, node_radius_m=1e-4)
+        (sweep / t.folder).mkdir(parents=True)
+        (sweep / t.folder / "summary.json").write_text(json.dumps(summary))
+    (sweep / "sweep.json").write_text(json.dumps({"protocol": "pullout", "trials": [{"params": t.params, "config": t.config, "key": t.key}
+                                                                                    for t in trials]}))  # fmt: skip
+    (sweep / "results.csv").write_text("trial,status\n" + "".join(f"{t.key},max_elongation\n" for t in trials))
+    assert main(["inspect", str(sweep)]) == 0
+    out = capsys.readouterr().out
+    assert f"contact check: did not hold in 1 of 3 finished trials: {trials[1].folder} (" in out, out
+    failed = describe_folder(sweep / trials[1].folder, headlines())
+    assert "contact check: the contact did not hold: soil into the film by 14.2% of a radius (more than 10%)" in failed[1], failed
+    held = describe_folder(sweep / trials[2].folder, headlines())
+    assert "contact check: held (the largest overlap 6 % of a radius; limit 10 %)" in held, held
+    (sweep / trials[1].folder / "summary.json").unlink()  # unfinished: the finished ones held
+    assert main(["inspect", str(sweep)]) == 0 and "contact check: held in all 2 finished trials" in capsys.readouterr().out
+
+
 def _spec(tmp_path, protocol, responses):
     path = tmp_path / "s.toml"
     path.write_text(f'protocol = "{protocol}"\nresponses = {json.dumps(responses)}\n[grid]\nfilm_rolling_friction = [0.0, 0.1]\n')
