@@ -266,18 +266,26 @@ FilmRunConfig = dataclasses.make_dataclass(
 T = typing.TypeVar("T")
 
 
-def config_from_dict(cls: type[T], data: dict, source: str = "config") -> T:
-    """Build ``cls`` from a dict, converting unit-suffixed keys and rejecting unknown ones."""
+def check_keys(cls: type, keys, source: str = "config") -> None:
+    """An InputError naming ``source`` for the first of ``keys`` that is no key of ``cls`` (SI or unit-suffixed), with the
+    names it may have meant, or one that was renamed; nothing is built (a sweep's ``[base]`` before its trials)."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
-    values = {}
-    for key, value in data.items():
+    for key in keys:
         if key in RENAMED_KEYS and key not in fields:
             raise InputError(f"{source}: key {key!r} was renamed to {RENAMED_KEYS[key]!r} (a per-bond input, not the film's strength)")
-        name, factor = _resolve_key(key, fields)
-        if name is None:
+        if _resolve_key(key, fields)[0] is None:
             allowed = ", ".join(sorted(fields))
             hint = did_you_mean(key, fields)
             raise InputError(f"{source}: unknown key {key!r}{hint}; allowed keys (SI, or with _mm/_um/_mm_min/_km_h/_MPa): {allowed}")
+
+
+def config_from_dict(cls: type[T], data: dict, source: str = "config") -> T:
+    """Build ``cls`` from a dict, converting unit-suffixed keys and rejecting unknown ones."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    check_keys(cls, data, source)
+    values = {}
+    for key, value in data.items():
+        name, factor = _resolve_key(key, fields)
         if name in values:
             raise InputError(f"{source}: {name!r} given twice (as {key!r})")
         if factor != 1.0:

@@ -212,10 +212,11 @@ def _samples(sample: dict) -> list:
 
 def expand_trials(spec: SweepSpec) -> list:
     """Every trial of the spec: cases x grid points x samples x seeds, each config validated."""
-    from .config import config_from_dict
+    from .config import check_keys, config_from_dict
     from .protocols import get
 
     protocol = get(spec.protocol)
+    check_keys(protocol.config_cls, spec.base, f"{spec.source} (base)")  # a misspelt [base] key named as its, not a trial's
     names = list(spec.grid)
     points = [dict(zip(names, values)) for values in itertools.product(*(spec.grid[k] for k in names))] or [{}]
     trials, seen = [], set()
@@ -224,10 +225,7 @@ def expand_trials(spec: SweepSpec) -> list:
             for seed in spec.seeds or (None,):
                 params = {**case, **point, **sample, **({"seed": seed} if seed is not None else {})}
                 merged = {**spec.base, **{k: v for k, v in params.items() if k != "case"}}
-                try:
-                    cfg = config_from_dict(protocol.config_cls, merged, source=f"{spec.source} ({f'trial {params}' if params else 'base'})")
-                except InputError:
-                    raise
+                cfg = config_from_dict(protocol.config_cls, merged, source=f"{spec.source} ({f'trial {params}' if params else 'base'})")
                 key = config_key(spec.protocol, cfg)
                 if key in seen:
                     continue

@@ -229,6 +229,11 @@ def test_config_file_unknown_key_and_units(tmp_path):
 
     with pytest.raises(mw.InputError, match=r"unknown keys 'sed' \(did you mean 'seeds'"):
         load_sweep_spec(spec)
+    from mulchwarp.sweep import expand_trials
+
+    spec.write_text('protocol = "puncture"\n[base]\nopening_mm = 8\n[grid]\nprobe_diameter_mm = [1.0, 3.2]\n')
+    with pytest.raises(mw.InputError, match=r"sweep.toml \(base\): unknown key 'opening_mm' \(did you mean .*'opening_diameter_mm'"):
+        expand_trials(load_sweep_spec(spec))  # the [base] key named as the base's, not as the first trial's
     with pytest.raises(Exception, match="given twice"):
         config_from_dict(tensile.TensileConfig, {"width_m": 0.01, "width_mm": 10})
     from mulchwarp.protocols.pickup import PickupConfig
