@@ -49,12 +49,31 @@ def _save(fig, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def contact_warning(summary: dict) -> str | None:
+    """One line for the pictures of a run whose contact check did not hold (:func:`mulchwarp.protocol.contact_check`:
+    what passed through what, by how much), or None where it held or was not made."""
+    check = summary.get("contact_check")
+    if not isinstance(check, dict) or check.get("held", True):
+        return None
+    said = [str(w).split("; usually")[0] for w in check.get("warnings", [])] or ["the contact did not hold"]
+    return "; ".join(said) + " (summary.json: contact_check)"
+
+
+def mark_warning(fig, text: str | None) -> None:
+    """``text`` in red along the bottom of ``fig`` (after its layout), or nothing where ``text`` is None."""
+    if not text:
+        return
+    fig.subplots_adjust(bottom=fig.subplotpars.bottom + 0.05)
+    fig.text(0.01, 0.01, text, color="tab:red", fontsize=7, ha="left", va="bottom", wrap=True)
+
+
 def plot_curve(path, displacement_m, force_N, title: str, annotations=(), reference=None, ylabel="force [N]", extra=None,
-               stress_axis=None, hlines=(), spans=()):  # fmt: skip
+               stress_axis=None, hlines=(), spans=(), warning=None):  # fmt: skip
     """Force vs displacement (mm), with annotated points ``(label, x_m, y_N)`` and an optional reference curve.
 
     ``stress_axis`` = (strain per m, MPa per N) adds a top strain [%] and a right nominal-stress
-    [MPa] axis; ``hlines`` = [(label, y_N)] and ``spans`` = [(label, x0_m, x1_m)] mark levels and windows.
+    [MPa] axis; ``hlines`` = [(label, y_N)] and ``spans`` = [(label, x0_m, x1_m)] mark levels and windows;
+    ``warning``: a line in red under the plot (:func:`contact_warning`).
     """
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7.5, 4.8))
@@ -84,6 +103,7 @@ def plot_curve(path, displacement_m, force_N, title: str, annotations=(), refere
         right = ax.secondary_yaxis("right", functions=(lambda f: f * mpa_per_n, lambda s: s / mpa_per_n))
         right.set_ylabel("nominal stress [MPa] (W x D)", fontsize=9)
     fig.tight_layout()
+    mark_warning(fig, warning)
     _save(fig, Path(path))
     plt.close(fig)
 

@@ -679,6 +679,30 @@ def test_a_node_flung_off_by_its_last_bond_does_not_set_the_picture_limits():
     np.testing.assert_allclose(hi, kept.max(axis=0))
 
 
+def test_a_run_whose_contact_did_not_hold_says_so_on_its_curve(tmp_path):
+    """The pictures of a run whose contact check failed carry its finding in red (the curve alone would look as good as
+    any); a run whose contact held has no such line."""
+    import matplotlib.image as mpimg
+
+    from mulchwarp.outputs import contact_warning, plot_curve
+    from mulchwarp.protocol import contact_check
+
+    r = 0.25e-3
+    held = {"max_soil_film_overlap_ratio": 0.05, "max_penetration_m": 0.0}
+    failed = {"max_soil_film_overlap_ratio": 0.142, "max_penetration_m": 0.2 * r}
+    held["contact_check"], failed["contact_check"] = contact_check(held, r), contact_check(failed, r)
+    assert contact_warning(held) is None and contact_warning({"peak_force_N": 1.0}) is None
+    said = contact_warning(failed)
+    assert said == ("the contact did not hold: soil into the film by 14.2% of a radius (more than 10%); the contact did not hold: "
+                    "the film into the bodies by 20% of a radius (more than 10%) (summary.json: contact_check)")
+    d = np.linspace(0.0, 0.01, 50)
+    for name, summary in (("held.png", held), ("failed.png", failed)):
+        plot_curve(tmp_path / name, d, d * 5.0, "t", warning=contact_warning(summary))
+    red = [int(((img[..., 0] > 0.7) & (img[..., 1] < 0.3) & (img[..., 2] < 0.3)).sum())
+           for img in (mpimg.imread(tmp_path / n) for n in ("held.png", "failed.png"))]  # tab:red text pixels
+    assert red[0] == 0 and red[1] > 200, red
+
+
 def test_the_contact_check_flags_each_overlap_over_a_tenth_of_its_radius(caplog):
     """contact_check: soil overlaps are already ratios; the film's penetration [m] is divided by the node radius.
     Just under the limit holds; just over it warns, naming what passed into what."""

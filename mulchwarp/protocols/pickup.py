@@ -45,7 +45,7 @@ from ..config import FilmRunConfig
 from ..errors import InputError, require_finite_positive, require_int_range, require_range
 from ..fields import MM, param
 from ..film import Film, aged_film, rectangle_film
-from ..outputs import _pyplot, pick_frames, plot_morphology, save_figure
+from ..outputs import _pyplot, contact_warning, mark_warning, pick_frames, plot_morphology, save_figure
 from ..protocol import ProtocolSetup, ProtocolSpec, common_summary, compare_reference, intact_components
 from ..soilconfig import FILM_SUBSTEPS_MAX, SoilFields
 from . import Protocol, register
@@ -698,6 +698,7 @@ def write_pictures(setup, result, summary: dict, out: Path, reference=None) -> N
     tool = {"spring": "spring tine", "rotary": "rotary picker"}.get(cfg.tine, Path(cfg.tine).name)
     fig.suptitle(f"pickup: {cfg.tine_diameter_m * 1e3:g} mm {tool} at {cfg.working_depth_m * 1e3:g} mm, {cfg.speed_m_s * 3.6:g} km/h: "
                  f"{100 * summary['lifted_fraction']:.0f}% lifted, {_counted(summary['fragments'], 'piece')}", fontsize=9)  # fmt: skip
+    mark_warning(fig, contact_warning(summary))
     save_figure(fig, out / "curve.png")
     plt.close(fig)
     if result.frames:

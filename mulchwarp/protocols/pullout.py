@@ -43,7 +43,7 @@ from ..soilconfig import SoilFields
 from ..errors import InputError, require_finite_positive
 from ..fields import MM, param
 from ..film import rectangle_film
-from ..outputs import pick_frames, plot_curve, plot_morphology
+from ..outputs import contact_warning, pick_frames, plot_curve, plot_morphology
 from ..protocol import ProtocolSetup, ProtocolSpec, common_summary, compare_reference, intact_components
 from . import Protocol, register
 
@@ -328,7 +328,7 @@ def write_pictures(setup: PulloutSetup, result, summary: dict, out: Path, refere
         left = np.clip(1.0 - (tail - tail[0]) / cfg.buried_length_m, 0.0, 1.0)  # the buried area left as the strip comes out
         extra["2 mu sigma_v A (area still buried)"] = (d, summary["theory_force_N"] * left)
     ref = None if reference is None else (reference.displacement_m, reference.force_N)
-    plot_curve(out / "curve.png", d, f, title, ann, ref, ylabel="pull force [N]", extra=extra)
+    plot_curve(out / "curve.png", d, f, title, ann, ref, ylabel="pull force [N]", extra=extra, warning=contact_warning(summary))
     if result.frames:
         last = result.frames[-1].elongation
         targets = [0.0, 0.5 * last, last]

@@ -36,7 +36,7 @@ from ..errors import InputError, require_finite_positive
 from ..fields import MM, MM_PER_MIN, param
 from ..film import rectangle_film
 from ..membrane import point_load_force_N, sphere_indentation
-from ..outputs import pick_frames, plot_curve, plot_morphology
+from ..outputs import contact_warning, pick_frames, plot_curve, plot_morphology
 from ..protocol import ProtocolSetup, ProtocolSpec, common_summary, compare_reference
 from . import Protocol, register
 
@@ -260,7 +260,7 @@ def write_pictures(setup: PunctureSetup, result, summary: dict, out: Path, refer
             keep = cd <= max(dd[-1], cd[0])
             extra[f"membrane theory ({1e3 * sph['indenter_radius_m']:.3g} mm sphere, Begley-Mackin)"] = (cd[keep], cf[keep])
     ref = None if reference is None else (reference.displacement_m, reference.force_N)
-    plot_curve(out / "curve.png", d, f, title, ann, ref, ylabel="probe force [N]", extra=extra)
+    plot_curve(out / "curve.png", d, f, title, ann, ref, ylabel="probe force [N]", extra=extra, warning=contact_warning(summary))
     if summary.get("membrane"):
         plot_membrane(out / "membrane.png", d, f, result.column("broken_bonds") == 0, summary, title)
     if result.frames:

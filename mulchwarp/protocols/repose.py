@@ -392,7 +392,7 @@ def summarize(setup, result, resolved: dict, reference, out: Path) -> dict:
 
 
 def write_pictures(setup, result, summary: dict, out: Path, reference=None) -> None:
-    from ..outputs import _pyplot, save_figure
+    from ..outputs import _pyplot, contact_warning, mark_warning, save_figure
 
     plt = _pyplot()
 
@@ -418,6 +418,7 @@ def write_pictures(setup, result, summary: dict, out: Path, reference=None) -> N
     ax.set_title(f"angle of repose (lifting cylinder): {summary['angle_deg']:.1f} deg, mu {summary['soil']['friction']:g}, "
                  f"mu_r {summary['soil']['rolling_friction']:g}", fontsize=9)  # fmt: skip
     ax.legend(fontsize=8)
+    mark_warning(fig, contact_warning(summary))
     save_figure(fig, out / "profile.png")
     plt.close(fig)
     try:
