@@ -586,7 +586,7 @@ def plot_sweep(out: Path, spec: SweepSpec, trials: list, results: dict) -> None:
             ax.tick_params(axis="x", labelsize=7)
             ax.grid(alpha=0.3, axis="x")
         axes[0, 0].invert_yaxis()
-        fig.suptitle(f"sweep of {spec.protocol}: {len(ok)} of {len(trials)} trials{_over_seeds(ok) if seeds else ''}", fontsize=10)
+        _suptitle(fig, f"sweep of {spec.protocol}: {len(ok)} of {len(trials)} trials{_over_seeds(ok) if seeds else ''}")
         _save(fig, out / "sweep.png")
         plt.close(fig)
     elif ok and varied and responses:
@@ -617,7 +617,7 @@ def plot_sweep(out: Path, spec: SweepSpec, trials: list, results: dict) -> None:
                 ax.set_ylabel(resp, fontsize=8)
                 ax.tick_params(labelsize=7)
                 ax.grid(alpha=0.3)
-        fig.suptitle(f"sweep of {spec.protocol}: {len(ok)} of {len(trials)} trials{_over_seeds(ok) if means else ''}", fontsize=10)
+        _suptitle(fig, f"sweep of {spec.protocol}: {len(ok)} of {len(trials)} trials{_over_seeds(ok) if means else ''}")
         _save(fig, out / "sweep.png")
         plt.close(fig)
     stats = seed_statistics(trials, results, spec.responses)
@@ -664,6 +664,14 @@ def sweep_series(ok: list, results: dict, par: str, resp: str, varied: list, mos
     if len(groups) > most:
         groups = {"": [pt for pts in groups.values() for pt in pts]}
     return {label: tuple(map(list, zip(*sorted(pts)))) for label, pts in groups.items()}
+
+
+def _suptitle(fig, text: str, fontsize: float = 10) -> None:
+    """``text`` over ``fig``, broken into lines that fit its width (a one-column sweep.png cut a seed sweep's title)."""
+    import textwrap
+
+    per_line = max(20, int(fig.get_figwidth() * 72 / (0.55 * fontsize)))  # characters of ~0.55 em
+    fig.suptitle(textwrap.fill(text, per_line), fontsize=fontsize)
 
 
 def _over_seeds(ok: list) -> str:

@@ -3,6 +3,7 @@
 import csv
 import json
 import re
+import types
 from pathlib import Path
 
 import numpy as np
@@ -484,6 +485,23 @@ def test_inspect_names_the_runs_and_trials_whose_contact_did_not_hold(tmp_path, 
     assert "contact check: held (the largest overlap 6 % of a radius; limit 10 %)" in held, held
     (sweep / trials[1].folder / "summary.json").unlink()  # unfinished: the finished ones held
     assert main(["inspect", str(sweep)]) == 0 and "contact check: held in all 2 finished trials" in capsys.readouterr().out
+
+
+def test_a_one_column_sweep_pictures_title_fits_its_width():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mulchwarp.sweep import _over_seeds, _suptitle
+
+    ok = [types.SimpleNamespace(params={"seed": s}) for s in range(4)]
+    fig = plt.figure(figsize=(4.1, 3.0))  # sweep.png of one varied parameter over seeds
+    _suptitle(fig, "sweep of pullout: 12 of 12 trials" + _over_seeds(ok))
+    fig.canvas.draw()
+    box = fig._suptitle.get_window_extent()
+    assert box.x0 >= 0 and box.x1 <= fig.bbox.width and "\n" in fig._suptitle.get_text()
+    plt.close(fig)
 
 
 def _spec(tmp_path, protocol, responses):
