@@ -307,13 +307,16 @@ def _resumed(folder: str, build_log=print) -> dict | None:
 
 
 def scalar_items(summary: dict) -> dict:
-    """The summary's top-level scalar keys (numbers, booleans, short strings)."""
+    """The summary's top-level scalar keys (numbers, booleans, short strings), and whether its contact check held
+    (``contact_check_held``, where the run made one)."""
     out = {}
     for k, v in summary.items():
         if isinstance(v, bool) or (isinstance(v, (int, float)) and not isinstance(v, bool)) or v is None:
             out[k] = v
         elif isinstance(v, str) and len(v) < 80 and k not in ("message", "run_folder"):
             out[k] = v
+    if isinstance(summary.get("contact_check"), dict):  # nothing passed through anything (a column to sort a sweep's trials by)
+        out["contact_check_held"] = bool(summary["contact_check"].get("held"))
     comparison = summary.get("reference")  # a run compared with a measured file: its differences, as reference_<key>
     if isinstance(comparison, dict):
         out.update({f"reference_{k}": v for k, v in comparison.items() if isinstance(v, (int, float)) and not isinstance(v, bool)})

@@ -447,7 +447,7 @@ def test_the_contact_checks_limit_is_drawn_on_the_overlap_ratios_panels_only(tmp
     trials, results = [], {}
     for i, overlap in enumerate((0.04, 0.14)):  # the second trial did not hold the contact
         t = Trial({"film_rolling_friction": 0.1 * i}, {}, f"k{i}")
-        summary = {"peak_force_N": 0.07 + 0.01 * i, "max_soil_film_overlap_ratio": overlap, "max_penetration_m": 2e-6}
+        summary = {"peak_force_N": 0.07 + 0.01 * i, "max_soil_film_overlap_ratio": overlap, "max_penetration_m": 1e-7}
         summary["contact_check"] = contact_check(summary, node_radius_m=1e-5, limit=0.12)
         trials.append(t)
         results[t.key] = {"status": "max_elongation", "summary": summary}
@@ -458,6 +458,11 @@ def test_the_contact_checks_limit_is_drawn_on_the_overlap_ratios_panels_only(tmp
     spec = load_sweep_spec(_spec(tmp_path, "pullout", ["max_soil_film_overlap_ratio", "max_penetration_m", "peak_force_N"]))
     plot_sweep(tmp_path, spec, trials, results)
     assert (tmp_path / "sweep.png").stat().st_size > 0
+    from mulchwarp.sweep import write_results
+
+    write_results(tmp_path / "results.csv", trials, results)  # and results.csv has a column to sort the trials by
+    with open(tmp_path / "results.csv", newline="") as fh:
+        assert [r["contact_check_held"] for r in csv.DictReader(fh)] == ["True", "False"]
 
 
 def test_inspect_names_the_runs_and_trials_whose_contact_did_not_hold(tmp_path, capsys):
