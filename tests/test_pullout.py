@@ -130,6 +130,10 @@ def test_the_smoothed_peak_is_the_largest_mean_over_a_millimetre_of_pull(shallow
     assert summary["displacement_at_smoothed_peak_m"] == pytest.approx(d[k], rel=1e-8)
     assert summary["peak_force_smoothed_N"] <= summary["peak_force_N"]
     assert summary["smoothed_peak_over_theory"] == pytest.approx(means[k] / summary["theory_force_N"], rel=1e-8)
+    # the apparent interface friction: the pull over the cover's weight on both faces (2 rho g h A), the raw and the smoothed
+    overburden = 2 * summary["bulk_density_kg_m3"] * 9.81 * summary["cover_m"] * summary["buried_area_m2"]
+    assert summary["apparent_friction"] == pytest.approx(summary["peak_force_N"] / overburden, rel=1e-12)
+    assert summary["smoothed_apparent_friction"] == pytest.approx(means[k] / overburden, rel=1e-8)
 
 
 def test_a_deeper_strip_holds_harder(shallow, tmp_path):

@@ -254,9 +254,14 @@ def build(config: PulloutConfig | None = None, log=print, base_bed=None, prepare
     return setup
 
 
+def overburden_force_N(cfg: PulloutConfig, bulk_density_kg_m3: float, cover_m: float) -> float:
+    """2 sigma_v A: the overburden rho g h on both faces of the buried area [N]."""
+    return 2.0 * bulk_density_kg_m3 * cfg.gravity_m_s2 * cover_m * cfg.strip_width_m * cfg.buried_length_m
+
+
 def theory_force_N(cfg: PulloutConfig, bulk_density_kg_m3: float, cover_m: float) -> float:
     """2 mu sigma_v A: Coulomb friction on both faces of the buried area under the overburden rho g h."""
-    return 2.0 * cfg.film_friction * bulk_density_kg_m3 * cfg.gravity_m_s2 * cover_m * cfg.strip_width_m * cfg.buried_length_m
+    return cfg.film_friction * overburden_force_N(cfg, bulk_density_kg_m3, cover_m)
 
 
 def window_mean(d: np.ndarray, f: np.ndarray, window_m: float) -> np.ndarray:
@@ -280,6 +285,7 @@ def summarize(setup: PulloutSetup, result, resolved: dict, reference, out: Path)
     rho = float(burial.get("bulk_density_kg_m3", math.nan))
     cover = float(burial.get("surface_height_m", math.nan)) - float(burial.get("strip_height_m", math.nan))
     theory = theory_force_N(cfg, rho, cover) if np.isfinite(rho) and np.isfinite(cover) else None
+    normal = overburden_force_N(cfg, rho, cover) if np.isfinite(rho) and np.isfinite(cover) else None
     smooth = window_mean(d, f, SMOOTH_WINDOW_M)
     ism = int(np.argmax(smooth)) if f.size else 0
     tail = result.column("strip_tail_x_m")
@@ -299,6 +305,10 @@ def summarize(setup: PulloutSetup, result, resolved: dict, reference, out: Path)
         "peak_force_smoothed_N": float(smooth[ism]) if f.size else 0.0,
         "displacement_at_smoothed_peak_m": float(d[ism]) if d.size else 0.0,
         "smoothed_peak_over_theory": float(smooth[ism]) / theory if theory and f.size else None,
+        # what a pull-out box reports: the interface friction the pull mobilises, peak / (2 sigma_v A) (the contact's mu is
+        # film_friction; grains that roll on the film mobilise less)
+        "apparent_friction": peak / normal if normal else None,
+        "smoothed_apparent_friction": float(smooth[ism]) / normal if normal and f.size else None,
         "theory": "2 mu sigma_v A: friction on both faces, sigma_v = rho_bulk g h (rho_bulk measured in the settled cover, h the soil over the strip)",
         "cover_m": cover,
         "bulk_density_kg_m3": rho,
@@ -348,6 +358,9 @@ def format_summary(summary: dict) -> str:
         f"2 mu sigma_v A = {f(summary['theory_force_N'], unit=' N')} (peak / theory {f(summary['peak_over_theory'])})",
         f"mean over {f(summary.get('smoothing_window_m'), 1e3, ' mm')} of pull: peak {f(summary.get('peak_force_smoothed_N'), unit=' N')} at "
         f"{f(summary.get('displacement_at_smoothed_peak_m'), 1e3, ' mm')} (/ theory {f(summary.get('smoothed_peak_over_theory'))})",
+        f"apparent interface friction, peak / (2 sigma_v A): {f(summary.get('apparent_friction'))} (mean over "
+        f"{f(summary.get('smoothing_window_m'), 1e3, ' mm')}: {f(summary.get('smoothed_apparent_friction'))}; the contact's mu "
+        f"{f(summary.get('inputs', {}).get('config', {}).get('film_friction'))})",
         f"cover {f(summary['cover_m'], 1e3, ' mm')}, bulk density {f(summary['bulk_density_kg_m3'], unit=' kg/m^3')}, "
         f"{summary['soil_particles']} particles",
         f"largest soil overlap / radius: film {f(summary['max_soil_film_overlap_ratio'])}, walls {f(summary['max_soil_body_overlap_ratio'])}",
@@ -365,7 +378,7 @@ PROTOCOL = register(
         summarize=summarize,
         write_pictures=write_pictures,
         format_summary=format_summary,
-        headline=("peak_force_N", "peak_over_theory"),
+        headline=("peak_force_N", "peak_over_theory", "apparent_friction"),
         animation_view="side",
     )
 )
