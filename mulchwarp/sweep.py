@@ -648,7 +648,8 @@ def contact_limit(ok: list, results: dict, resp: str) -> float | None:
         summary = results[t.key]["summary"]
         check = summary.get("contact_check")
         ratios = check.get("ratios", {}) if isinstance(check, dict) else {}
-        if resp in ratios and ratios[resp] == summary.get(resp) and is_number(check.get("limit_ratio")):
+        # a zero (nothing went in) equals its ratio whatever the units: only a trial with an overlap tells them apart
+        if resp in ratios and ratios[resp] != 0.0 and ratios[resp] == summary.get(resp) and is_number(check.get("limit_ratio")):
             return float(check["limit_ratio"])
     return None
 

@@ -447,7 +447,7 @@ def test_the_contact_checks_limit_is_drawn_on_the_overlap_ratios_panels_only(tmp
     trials, results = [], {}
     for i, overlap in enumerate((0.04, 0.14)):  # the second trial did not hold the contact
         t = Trial({"film_rolling_friction": 0.1 * i}, {}, f"k{i}")
-        summary = {"peak_force_N": 0.07 + 0.01 * i, "max_soil_film_overlap_ratio": overlap, "max_penetration_m": 1e-7}
+        summary = {"peak_force_N": 0.07 + 0.01 * i, "max_soil_film_overlap_ratio": overlap, "max_penetration_m": 1e-7 * i}
         summary["contact_check"] = contact_check(summary, node_radius_m=1e-5, limit=0.12)
         trials.append(t)
         results[t.key] = {"status": "max_elongation", "summary": summary}
