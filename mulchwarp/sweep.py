@@ -191,7 +191,7 @@ def checked_seeds(path, seeds, what: str = "non-negative integers") -> tuple:
 def numeric_keys(summary: dict) -> list:
     """The keys of a summary whose values are finite numbers (not true / false), sorted: what a response or a fit's
     target can name."""
-    return sorted(k for k, v in summary.items() if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v))
+    return sorted(k for k, v in summary.items() if is_number(v) and math.isfinite(v))
 
 
 def _samples(sample: dict) -> list:
@@ -319,7 +319,7 @@ def scalar_items(summary: dict) -> dict:
         out["contact_check_held"] = bool(summary["contact_check"].get("held"))
     comparison = summary.get("reference")  # a run compared with a measured file: its differences, as reference_<key>
     if isinstance(comparison, dict):
-        out.update({f"reference_{k}": v for k, v in comparison.items() if isinstance(v, (int, float)) and not isinstance(v, bool)})
+        out.update({f"reference_{k}": v for k, v in comparison.items() if is_number(v)})
     return out
 
 

@@ -259,11 +259,6 @@ def overburden_force_N(cfg: PulloutConfig, bulk_density_kg_m3: float, cover_m: f
     return 2.0 * bulk_density_kg_m3 * cfg.gravity_m_s2 * cover_m * cfg.strip_width_m * cfg.buried_length_m
 
 
-def theory_force_N(cfg: PulloutConfig, bulk_density_kg_m3: float, cover_m: float) -> float:
-    """2 mu sigma_v A: Coulomb friction on both faces of the buried area under the overburden rho g h."""
-    return cfg.film_friction * overburden_force_N(cfg, bulk_density_kg_m3, cover_m)
-
-
 def window_mean(d: np.ndarray, f: np.ndarray, window_m: float) -> np.ndarray:
     """The mean of ``f`` over the rows within +- window_m / 2 of each row's displacement (``d`` non-decreasing; a row
     at the window's edge, as regular rows are, counts: the edge is widened by 1e-6 of it)."""
@@ -284,8 +279,8 @@ def summarize(setup: PulloutSetup, result, resolved: dict, reference, out: Path)
     burial = getattr(setup, "burial", {})
     rho = float(burial.get("bulk_density_kg_m3", math.nan))
     cover = float(burial.get("surface_height_m", math.nan)) - float(burial.get("strip_height_m", math.nan))
-    theory = theory_force_N(cfg, rho, cover) if np.isfinite(rho) and np.isfinite(cover) else None
     normal = overburden_force_N(cfg, rho, cover) if np.isfinite(rho) and np.isfinite(cover) else None
+    theory = cfg.film_friction * normal if normal is not None else None  # 2 mu sigma_v A: Coulomb friction on both faces
     smooth = window_mean(d, f, SMOOTH_WINDOW_M)
     ism = int(np.argmax(smooth)) if f.size else 0
     tail = result.column("strip_tail_x_m")
